@@ -1,0 +1,445 @@
+"""f-divergences for the GoFAR dual (appendix A.1 and C.2 of the paper).
+
+GoFAR regularises the policy's state-action occupancy ``d`` towards the data's
+``d^O`` with an f-divergence ``D_f(d || d^O) = E_{d^O}[f(d / d^O)]``. The dual
+problem only needs the Fenchel conjugate of ``f`` restricted to density ratios
+``x >= 0``::
+
+    f*(y)  = sup_{x >= 0} x * y - f(x)
+    f*'(y) = argmax of the above = d*(s, a; g) / d^O(s, a; g)  (never negative)
+
+Every divergence here is an :class:`FDivergence`. Subclasses implement ``_f``,
+``_f_star`` and ``_f_star_prime`` on their natural domains; the public methods
+add what every divergence needs:
+
+* ``f`` refuses negative density ratios with a clear error;
+* ``f_star`` / ``f_star_prime`` never return NaN or inf for finite input. Where
+  the conjugate is only finite on ``y < y_sup`` (squared Hellinger,
+  Jensen-Shannon, reverse KL, Neyman chi^2), it is continued linearly past the
+  point ``y_edge`` where the density ratio reaches ``max_ratio``: the
+  continuation is convex, C^1, and its gradient (``max_ratio``) pushes the
+  dual residual back into the domain. Values that overflow the dtype saturate
+  at its largest finite value;
+* ``dual_term`` is the expectation the GoFAR value loss minimises and
+  ``density_ratio`` the policy weight; KL overrides both with the normalised
+  (log-mean-exp / softmax) form of eq. 47-48.
+
+Add a divergence by subclassing and registering it (see
+``docs/divergences.md``)::
+
+    @register_divergence("my_div")
+    class MyDiv(FDivergence):
+        def _f(self, x): ...
+        def _f_star(self, y): ...
+        def _f_star_prime(self, y): ...
+"""
+
+from __future__ import annotations
+
+import abc
+import functools
+import math
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "FDivergence",
+    "Chi2",
+    "KL",
+    "SquaredHellinger",
+    "JensenShannon",
+    "ReverseKL",
+    "NeymanChi2",
+    "register_divergence",
+    "get_divergence",
+    "available_divergences",
+]
+
+
+def _saturate(x: Tensor) -> Tensor:
+    """Map +-inf to the dtype's largest finite values; NaN is left visible."""
+    if not x.is_floating_point():
+        return x
+    big = torch.finfo(x.dtype).max
+    return x.clamp(min=-big, max=big)
+
+
+def _normalised_log_weights(y: Tensor, weight: Tensor | None) -> Tensor:
+    """log of the sampling weights of each element, summing to one."""
+    if weight is None:
+        return torch.full_like(y, -math.log(y.numel()))
+    weight = weight.expand_as(y)
+    return torch.log(weight) - torch.log(weight.sum())
+
+
+class FDivergence(abc.ABC):
+    """An f-divergence together with the conjugate quantities GoFAR needs.
+
+    Args:
+        max_ratio: only used by divergences whose conjugate is finite on a
+            half-line ``y < y_sup``: beyond the ``y_edge`` where
+            ``f_star_prime(y_edge) == max_ratio`` the conjugate continues
+            linearly with slope ``max_ratio``. Defaults to ``1e4``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gofar.divergences import get_divergence
+        >>> chi2 = get_divergence("chi2")
+        >>> y = torch.tensor([-3.0, 0.0, 1.0])
+        >>> chi2.f_star(y)
+        tensor([-0.5000,  0.0000,  1.5000])
+        >>> chi2.f_star_prime(y)  # density ratio d*/d^O
+        tensor([0., 1., 2.])
+    """
+
+    #: registry name of the divergence (set by :func:`register_divergence`).
+    name: str = ""
+    #: supremum of the domain of the conjugate (``inf`` if finite everywhere).
+    conjugate_domain_max: float = math.inf
+
+    def __init__(self, *, max_ratio: float = 1e4) -> None:
+        if not (max_ratio > 0 and math.isfinite(max_ratio)):
+            raise ValueError(f"max_ratio must be a positive finite number, got {max_ratio}.")
+        self.max_ratio = float(max_ratio)
+        self.y_edge = math.inf
+        if math.isfinite(self.conjugate_domain_max):
+            self.y_edge = self._f_star_prime_inverse(self.max_ratio)
+            # value at the edge in float64, so the continuation does not
+            # depend on how close to the domain boundary a dtype can get.
+            edge = torch.tensor(self.y_edge, dtype=torch.float64)
+            self._f_star_edge = float(self._f_star(edge))
+
+    # -- what a subclass implements -------------------------------------
+    @abc.abstractmethod
+    def _f(self, x: Tensor) -> Tensor:
+        """The generator f on x >= 0."""
+
+    @abc.abstractmethod
+    def _f_star(self, y: Tensor) -> Tensor:
+        """The conjugate on y < conjugate_domain_max."""
+
+    @abc.abstractmethod
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        """The conjugate's derivative (the maximising x) on its domain."""
+
+    def _f_star_prime_inverse(self, ratio: float) -> float:
+        """The y at which f_star_prime(y) == ratio (bounded domains only)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} has a bounded conjugate domain and must "
+            "implement _f_star_prime_inverse."
+        )
+
+    # -- public API ------------------------------------------------------
+    def f(self, x: Tensor) -> Tensor:
+        """The generator ``f(x)`` for density ratios ``x >= 0``."""
+        x = torch.as_tensor(x, dtype=torch.get_default_dtype()) if not torch.is_tensor(x) else x
+        if bool((x < 0).any()):
+            raise ValueError(
+                f"{type(self).__name__}.f is defined for density ratios x >= 0; "
+                f"got a minimum of {x.min().item():.4g}."
+            )
+        return _saturate(self._f(x))
+
+    def f_star(self, y: Tensor) -> Tensor:
+        """The Fenchel conjugate ``f*(y) = sup_{x >= 0} x y - f(x)``, elementwise.
+
+        This is the per-sample dual term of the GoFAR value loss.
+        """
+        if math.isinf(self.y_edge):
+            return _saturate(self._f_star(y))
+        inside, y_in = self._split_at_edge(y)
+        linear = self._f_star_edge + self.max_ratio * (y - self.y_edge)
+        return _saturate(torch.where(inside, self._f_star(y_in), linear))
+
+    def f_star_prime(self, y: Tensor) -> Tensor:
+        """``f*'(y)``: the optimal density ratio ``d*/d^O``, never negative."""
+        if math.isinf(self.y_edge):
+            return _saturate(self._f_star_prime(y))
+        inside, y_in = self._split_at_edge(y)
+        return _saturate(torch.where(inside, self._f_star_prime(y_in), self.max_ratio))
+
+    def _split_at_edge(self, y: Tensor) -> tuple[Tensor, Tensor]:
+        # Elements past the edge are evaluated at a harmless interior point so
+        # that neither branch of torch.where produces inf/NaN (in the forward
+        # pass or in its gradient).
+        inside = y < self.y_edge
+        return inside, torch.where(inside, y, torch.full_like(y, self.y_edge - 1.0))
+
+    def dual_term(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        """``E_{d^O}[f*(y)]`` estimated from samples ``y`` (a scalar).
+
+        Args:
+            y: dual residuals ``R + gamma V(s') - V(s)`` of any shape.
+            weight: optional non-negative sampling weights broadcastable to
+                ``y`` (normalised internally); a plain mean when ``None``.
+        """
+        if weight is None:
+            return _saturate(self.f_star(y).mean())
+        weight = weight.expand_as(y)
+        return _saturate((self.f_star(y) * weight).sum() / weight.sum())
+
+    def density_ratio(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        """The policy-regression weight ``d*/d^O`` for each residual (elementwise).
+
+        ``weight`` is accepted for normalised divergences (KL); the default
+        per-sample ratio ignores it.
+        """
+        return self.f_star_prime(y)
+
+    def __repr__(self) -> str:
+        extra = f"max_ratio={self.max_ratio:g}" if math.isfinite(self.y_edge) else ""
+        return f"{type(self).__name__}({extra})"
+
+
+# -- registry -------------------------------------------------------------
+_REGISTRY: dict[str, Callable[..., FDivergence]] = {}
+
+
+def _canonical(name: str) -> str:
+    return name.strip().lower().replace("-", "_").replace(" ", "_")
+
+
+def register_divergence(
+    name: str,
+    factory: Callable[..., FDivergence] | None = None,
+    *,
+    aliases: tuple[str, ...] = (),
+    overwrite: bool = False,
+):
+    """Register a divergence class (or factory) under ``name`` and ``aliases``.
+
+    Usable as a decorator (``@register_divergence("my_div")``) or a call
+    (``register_divergence("my_div", MyDiv)``). Names are case-insensitive and
+    ``-``/``_``/space-insensitive. Registering an existing name raises unless
+    ``overwrite=True``.
+    """
+
+    def _register(obj: Callable[..., FDivergence]) -> Callable[..., FDivergence]:
+        for n in (name, *aliases):
+            key = _canonical(n)
+            if not key:
+                raise ValueError("A divergence name must be a non-empty string.")
+            if key in _REGISTRY and not overwrite and _REGISTRY[key] is not obj:
+                raise ValueError(
+                    f"An f-divergence named {key!r} is already registered "
+                    f"({_REGISTRY[key]!r}); pass overwrite=True to replace it."
+                )
+            _REGISTRY[key] = obj
+        if isinstance(obj, type) and "name" not in vars(obj):
+            obj.name = _canonical(name)
+        return obj
+
+    return _register if factory is None else _register(factory)
+
+
+def available_divergences() -> list[str]:
+    """All registered names (aliases included), sorted."""
+    return sorted(_REGISTRY)
+
+
+def get_divergence(name: str | FDivergence, **kwargs) -> FDivergence:
+    """Build a registered divergence by name; an instance is returned as is.
+
+    Raises:
+        ValueError: for an unknown name, listing the registered ones.
+    """
+    if isinstance(name, FDivergence):
+        if kwargs:
+            raise ValueError("kwargs cannot be combined with an FDivergence instance.")
+        return name
+    if not isinstance(name, str):
+        raise TypeError(f"Expected a divergence name or FDivergence, got {type(name).__name__}.")
+    key = _canonical(name)
+    if key not in _REGISTRY:
+        raise ValueError(
+            f"Unknown f-divergence {name!r}. Registered: {', '.join(available_divergences())}."
+        )
+    div = _REGISTRY[key](**kwargs)
+    if not isinstance(div, FDivergence):
+        raise TypeError(f"The factory registered as {key!r} returned {type(div).__name__}.")
+    return div
+
+
+# -- built-in divergences ---------------------------------------------------
+@register_divergence("chi2", aliases=("chi_square", "chi_squared", "pearson", "pearson_chi2"))
+class Chi2(FDivergence):
+    r"""Pearson chi^2: ``f(x) = (x - 1)^2 / 2``; GoFAR's practical choice.
+
+    Args:
+        form: ``"exact"`` (default) is the conjugate on ``x >= 0``:
+            ``f*(y) = max(0, y + 1)^2 / 2 - 1/2``. ``"paper"`` is the loss the
+            paper (eq. 45) and the public code minimise, ``(y + 1)^2 / 2``: the
+            conjugate over all real x (plus 1/2), which keeps pushing residuals
+            below ``-1`` upwards. In both forms ``f_star_prime`` is the density
+            ratio ``max(0, y + 1)`` of eq. 46, so in the paper form it is not
+            the derivative of ``f_star`` for ``y < -1``.
+    """
+
+    def __init__(self, form: str = "exact", **kwargs) -> None:
+        if form not in ("exact", "paper"):
+            raise ValueError(f"Chi2 form must be 'exact' or 'paper', got {form!r}.")
+        self.form = form
+        super().__init__(**kwargs)
+
+    def _f(self, x: Tensor) -> Tensor:
+        return 0.5 * (x - 1) ** 2
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        # bound the base so that neither the square nor its gradient overflows
+        root_max = math.sqrt(torch.finfo(y.dtype).max)
+        if self.form == "paper":
+            return 0.5 * (y + 1).clamp(-root_max, root_max) ** 2
+        return 0.5 * (y + 1).clamp(0, root_max) ** 2 - 0.5
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        return (y + 1).clamp(min=0)
+
+    def __repr__(self) -> str:
+        return f"Chi2(form={self.form!r})"
+
+
+register_divergence("chi2_paper", functools.partial(Chi2, form="paper"))
+
+
+@register_divergence("kl", aliases=("kullback_leibler",))
+class KL(FDivergence):
+    r"""Kullback-Leibler: ``f(x) = x log x``.
+
+    Per sample, ``f*(y) = f*'(y) = exp(y - 1)``. Because ``d*`` must also be a
+    probability distribution, the paper uses the normalised form (eq. 47-48):
+    ``D*(y) = log E_{d^O}[exp y]`` and ``d*/d^O = exp(y) / E_{d^O}[exp y]``.
+
+    Args:
+        normalized: if ``True`` (default), :meth:`dual_term` is the log-mean-exp
+            of eq. 47 (computed with a max-shift, so it is finite for any
+            finite residuals) and :meth:`density_ratio` the self-normalised
+            ``exp(y - log E[exp y])`` of eq. 48, which averages to one over the
+            batch. If ``False``, both use the per-sample ``exp(y - 1)``.
+    """
+
+    def __init__(self, normalized: bool = True, **kwargs) -> None:
+        self.normalized = bool(normalized)
+        super().__init__(**kwargs)
+
+    def _f(self, x: Tensor) -> Tensor:
+        return torch.xlogy(x, x)
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        # saturate before exp so that neither the value nor its gradient overflows
+        return torch.exp((y - 1).clamp(max=math.log(torch.finfo(y.dtype).max)))
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        return self._f_star(y)
+
+    def log_mean_exp(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        """``log E_w[exp y]`` over all elements of ``y``, computed stably."""
+        return torch.logsumexp((y + _normalised_log_weights(y, weight)).flatten(), dim=0)
+
+    def dual_term(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        if not self.normalized:
+            return super().dual_term(y, weight)
+        return self.log_mean_exp(y, weight)
+
+    def density_ratio(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        if not self.normalized:
+            return super().density_ratio(y, weight)
+        # shift by the max first: y - log_mean_exp(y) would lose the small
+        # differences between large residuals to rounding
+        z = y - y.detach().max()
+        return _saturate(torch.exp(z - self.log_mean_exp(z, weight)))
+
+    def __repr__(self) -> str:
+        return f"KL(normalized={self.normalized})"
+
+
+@register_divergence("squared_hellinger", aliases=("hellinger",))
+class SquaredHellinger(FDivergence):
+    r"""Squared Hellinger: ``f(x) = (sqrt(x) - 1)^2``.
+
+    ``f*(y) = y / (1 - y)`` and ``f*'(y) = 1 / (1 - y)^2`` on ``y < 1``.
+    """
+
+    conjugate_domain_max = 1.0
+
+    def _f(self, x: Tensor) -> Tensor:
+        return (torch.sqrt(x) - 1) ** 2
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        return y / (1 - y)
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        return (1 - y).reciprocal().square()
+
+    def _f_star_prime_inverse(self, ratio: float) -> float:
+        return 1.0 - 1.0 / math.sqrt(ratio)
+
+
+@register_divergence("jensen_shannon", aliases=("js",))
+class JensenShannon(FDivergence):
+    r"""Jensen-Shannon (the f-GAN convention, twice the JS divergence).
+
+    ``f(x) = x log x - (x + 1) log((x + 1) / 2)``,
+    ``f*(y) = -log(2 - exp y)`` and ``f*'(y) = exp(y) / (2 - exp y)`` on
+    ``y < log 2``.
+    """
+
+    conjugate_domain_max = math.log(2.0)
+
+    def _f(self, x: Tensor) -> Tensor:
+        return torch.xlogy(x, x) - torch.xlogy(x + 1, (x + 1) / 2)
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        return -torch.log(2 - torch.exp(y))
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        e = torch.exp(y)
+        return e / (2 - e)
+
+    def _f_star_prime_inverse(self, ratio: float) -> float:
+        return math.log(2.0 * ratio / (1.0 + ratio))
+
+
+@register_divergence("reverse_kl", aliases=("rkl", "reverse_kullback_leibler"))
+class ReverseKL(FDivergence):
+    r"""Reverse KL: ``f(x) = -log x`` (``f(0)`` saturates to the dtype maximum).
+
+    ``f*(y) = -1 - log(-y)`` and ``f*'(y) = -1 / y`` on ``y < 0``.
+    """
+
+    conjugate_domain_max = 0.0
+
+    def _f(self, x: Tensor) -> Tensor:
+        return -torch.log(x)
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        return -1 - torch.log(-y)
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        return -y.reciprocal()
+
+    def _f_star_prime_inverse(self, ratio: float) -> float:
+        return -1.0 / ratio
+
+
+@register_divergence("neyman_chi2", aliases=("neyman",))
+class NeymanChi2(FDivergence):
+    r"""Neyman chi^2: ``f(x) = (1 - x)^2 / x`` (``f(0)`` saturates).
+
+    ``f*(y) = 2 - 2 sqrt(1 - y)`` and ``f*'(y) = 1 / sqrt(1 - y)`` on ``y < 1``.
+    """
+
+    conjugate_domain_max = 1.0
+
+    def _f(self, x: Tensor) -> Tensor:
+        return (1 - x) ** 2 / x
+
+    def _f_star(self, y: Tensor) -> Tensor:
+        return 2 - 2 * torch.sqrt(1 - y)
+
+    def _f_star_prime(self, y: Tensor) -> Tensor:
+        return torch.rsqrt(1 - y)
+
+    def _f_star_prime_inverse(self, ratio: float) -> float:
+        return 1.0 - 1.0 / ratio**2

@@ -1,0 +1,407 @@
+"""GoFAR: goal-conditioned f-advantage regression as a TorchRL loss.
+
+The value ``V(s; g)`` solves the dual of occupancy matching (Prop. 4.3, eq. 33)::
+
+    min_V (1 - gamma) E_{(s0, g) ~ mu0, p(g)}[V(s0; g)]
+          + E_{(s, a, s', g) ~ d^O}[f*(R(s; g) + gamma V(s'; g) - V(s; g))]
+
+and the policy regresses onto the data's actions weighted by the optimal
+density ratio ``d*/d^O = f*'(residual)`` (eq. 34, Algorithm 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import (
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    dispatch,
+)
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_gofar.divergences import FDivergence, get_divergence
+
+__all__ = ["GoFARLoss"]
+
+_ACTOR_LOSSES = ("auto", "mse", "nll")
+
+
+class GoFARLoss(LossModule):
+    r"""TorchRL implementation of the GoFAR loss (Ma et al., NeurIPS 2022).
+
+    Presented in "Offline Goal-Conditioned Reinforcement Learning via
+    f-Advantage Regression", https://arxiv.org/abs/2206.03023.
+
+    With the residual :math:`y = R + \gamma (1 - \text{terminated}) V(s'; g) - V(s; g)`:
+
+    * ``loss_value`` :math:`= (1-\gamma)\,\mathbb{E}[V(s_0; g)] + \mathbb{E}[f_\star(y)]`
+      (for KL with ``normalized=True``: :math:`\log \mathbb{E}[e^{y}]`, eq. 47);
+    * ``loss_actor`` :math:`= \mathbb{E}[w\, \ell(\pi, a)]` with the detached
+      weight :math:`w = f_\star'(y)` (the density ratio :math:`d^*/d^O`) and
+      :math:`\ell` the squared error of a deterministic actor to the data
+      action (the public code) or the negative log-likelihood of a
+      probabilistic actor (Algorithm 2).
+
+    Args:
+        actor_network (TensorDictModule or ProbabilisticTensorDictSequential):
+            the goal-conditioned policy. A probabilistic actor is regressed by
+            weighted log-likelihood, any other module by weighted squared error
+            of the action it writes (see ``actor_loss``).
+        value_network (TensorDictModule): ``V(s; g)``, reading e.g.
+            ``["observation", "desired_goal"]`` and writing ``"state_value"``.
+
+    Keyword Args:
+        divergence (str or FDivergence): the f-divergence, a registered name
+            (see :func:`~torchrl_gofar.divergences.available_divergences`) or an
+            instance. Defaults to ``"chi2"``: the exact conjugate on density
+            ratios ``x >= 0``; ``"chi2_paper"`` gives the unclipped
+            :math:`(y+1)^2/2` loss of the paper and the public code.
+        delay_value (bool): if ``True``, ``V(s')`` comes from a target copy of
+            the value network (update it with
+            :class:`~torchrl.objectives.SoftUpdate`), as the public code does
+            (polyak 0.95 every 20 updates). Defaults to ``False``: the gradient
+            of the dual objective itself, which flows through ``V(s')`` as in
+            Algorithm 2.
+        actor_loss (str): ``"auto"`` (default) picks ``"nll"`` for a
+            probabilistic actor and ``"mse"`` otherwise.
+        max_weight (float, optional): clip the policy weights from above (the
+            public code clips the KL weights ``exp(y)`` at 10). Defaults to
+            ``None`` (no clipping).
+
+    **Initial states.** The :math:`s_0` term reads a sub-tensordict of the
+    input, under the ``initial`` key (``"initial"`` by default), holding the
+    keys the value network reads: e.g. ``("initial", "observation")`` the first
+    observation of the sampled transition's episode and
+    ``("initial", "desired_goal")`` that transition's goal (the public code's
+    choice, and what the hindsight-relabeling transform writes). Its batch
+    shape starts with the transitions' and may add trailing dims, e.g.
+    ``[N, K]`` for K initial states per transition; the term averages over all.
+
+    **Reward.** ``("next", "reward")`` holds :math:`R(s_t; g)`: the
+    discriminator's logit (:class:`GoalDiscriminatorReward`) for GoFAR, or the
+    task reward for GoFAR (binary).
+
+    The dual variable ``V`` is not constrained to be non-negative: the flow
+    constraints it prices are equalities, so the ``V >= 0`` of eq. 33 is not
+    needed (the public code does not clamp either).
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import MLP
+        >>> from torchrl_gofar.objectives import GoFARLoss
+        >>> obs_dim, goal_dim, act_dim, batch = 5, 3, 2, 8
+        >>> class GoalCat(nn.Module):
+        ...     def __init__(self, out, tanh=False):
+        ...         super().__init__()
+        ...         self.mlp = MLP(in_features=obs_dim + goal_dim, out_features=out,
+        ...                        num_cells=[32, 32])
+        ...         self.tanh = tanh
+        ...     def forward(self, obs, goal):
+        ...         out = self.mlp(torch.cat([obs, goal], -1))
+        ...         return out.tanh() if self.tanh else out
+        >>> actor = TensorDictModule(
+        ...     GoalCat(act_dim, tanh=True), ["observation", "desired_goal"], ["action"])
+        >>> value = TensorDictModule(
+        ...     GoalCat(1), ["observation", "desired_goal"], ["state_value"])
+        >>> loss = GoFARLoss(actor, value, divergence="chi2")
+        >>> _ = loss.make_value_estimator(gamma=0.98)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(batch, obs_dim),
+        ...     "desired_goal": torch.randn(batch, goal_dim),
+        ...     "action": torch.rand(batch, act_dim) * 2 - 1,
+        ...     "next": {
+        ...         "observation": torch.randn(batch, obs_dim),
+        ...         "desired_goal": torch.randn(batch, goal_dim),
+        ...         "reward": torch.randn(batch, 1),
+        ...         "done": torch.zeros(batch, 1, dtype=torch.bool),
+        ...         "terminated": torch.zeros(batch, 1, dtype=torch.bool),
+        ...     },
+        ...     "initial": {
+        ...         "observation": torch.randn(batch, obs_dim),
+        ...         "desired_goal": torch.randn(batch, goal_dim),
+        ...     },
+        ... }, [batch])
+        >>> out = loss(data)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_value']
+        >>> (out["loss_value"] + out["loss_actor"]).backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            value (NestedKey): where the value network writes ``V(s; g)``.
+                Defaults to ``"state_value"``.
+            action (NestedKey): the data action. Defaults to ``"action"``.
+            reward (NestedKey): the reward, read under ``"next"``.
+                Defaults to ``"reward"``.
+            done (NestedKey): the done flag, read under ``"next"``.
+                Defaults to ``"done"``.
+            terminated (NestedKey): the termination flag, read under
+                ``"next"``; masks ``V(s')``. Defaults to ``"terminated"``.
+            initial (NestedKey): the sub-tensordict holding initial states
+                (with their goals) for the ``(1 - gamma) E[V(s0; g)]`` term.
+                Defaults to ``"initial"``.
+        """
+
+        value: NestedKey = "state_value"
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        initial: NestedKey = "initial"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    #: the paper's and the public code's discount (table 3).
+    DEFAULT_GAMMA = 0.98
+
+    out_keys = [
+        "loss_value",
+        "loss_actor",
+        "residual_mean",
+        "value_mean",
+        "value_initial_mean",
+        "weight_mean",
+        "weight_zero_fraction",
+    ]
+
+    actor_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams | None
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams | None
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        divergence: str | FDivergence = "chi2",
+        delay_value: bool = False,
+        actor_loss: str = "auto",
+        max_weight: float | None = None,
+    ) -> None:
+        self._in_keys = None
+        super().__init__()
+        if actor_loss not in _ACTOR_LOSSES:
+            raise ValueError(f"actor_loss must be one of {_ACTOR_LOSSES}, got {actor_loss!r}.")
+        if max_weight is not None and not max_weight > 0:
+            raise ValueError(f"max_weight must be positive or None, got {max_weight}.")
+        self.divergence = get_divergence(divergence)
+        self.delay_value = bool(delay_value)
+        self.max_weight = max_weight
+        self.probabilistic_actor = isinstance(
+            actor_network, (ProbabilisticTensorDictSequential, ProbabilisticTensorDictModule)
+        )
+        if actor_loss == "auto":
+            actor_loss = "nll" if self.probabilistic_actor else "mse"
+        if actor_loss == "nll" and not self.probabilistic_actor:
+            raise ValueError(
+                "actor_loss='nll' needs a probabilistic actor (e.g. torchrl.modules."
+                "ProbabilisticActor); got " + type(actor_network).__name__ + "."
+            )
+        self.actor_loss_type = actor_loss
+
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
+        self.convert_to_functional(
+            value_network, "value_network", create_target_params=self.delay_value
+        )
+
+    # -- keys -----------------------------------------------------------------
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                value=self.tensor_keys.value,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    def _set_in_keys(self) -> None:
+        keys = [
+            self.tensor_keys.action,
+            ("next", self.tensor_keys.reward),
+            ("next", self.tensor_keys.done),
+            ("next", self.tensor_keys.terminated),
+            *self.actor_network.in_keys,
+            *self.value_network.in_keys,
+            *[_join("next", key) for key in self.value_network.in_keys],
+            *[_join(self.tensor_keys.initial, key) for key in self.value_network.in_keys],
+        ]
+        self._in_keys = list(dict.fromkeys(_flat(k) for k in keys))
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values) -> None:
+        self._in_keys = values
+
+    def _check_keys(self, tensordict: TensorDictBase) -> None:
+        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
+        # terminated falls back to done, as in TorchRL's TD estimators
+        terminated = ("next", *_as_tuple(self.tensor_keys.terminated))
+        missing = [k for k in missing if _as_tuple(k) != terminated]
+        if missing:
+            raise KeyError(
+                f"GoFARLoss: the input tensordict lacks {missing}. Rename them with "
+                "loss.set_keys(...) (accepted: "
+                f"{list(self._AcceptedKeys.__dataclass_fields__)}) or check the "
+                "networks' in_keys. Initial states go under the "
+                f"{self.tensor_keys.initial!r} sub-tensordict."
+            )
+
+    # -- value estimator ---------------------------------------------------------
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        """Build the TD(0) estimator that supplies gamma and the terminated mask.
+
+        ``gamma`` defaults to 0.98 (the paper's table 3) when not given.
+        """
+        if isinstance(value_type, ValueEstimatorBase) or (
+            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
+        ):
+            return LossModule.make_value_estimator(self, value_type, **hyperparams)
+        hyperparams.setdefault("gamma", self.DEFAULT_GAMMA)
+        dispatch_value_estimator(
+            self,
+            self.default_value_estimator if value_type is None else value_type,
+            supported=self.SUPPORTED_VALUE_ESTIMATORS,
+            tensor_keys={
+                "value": self.tensor_keys.value,
+                "reward": self.tensor_keys.reward,
+                "done": self.tensor_keys.done,
+                "terminated": self.tensor_keys.terminated,
+            },
+            **hyperparams,
+        )
+        return self
+
+    # -- pieces -------------------------------------------------------------------
+    def _value(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
+        td = tensordict.select(*self.value_network.in_keys)
+        with params.to_module(self.value_network, preserve_module_state=False):
+            self.value_network(td)
+        return td.get(self.tensor_keys.value)
+
+    def residual(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """``(y, V(s))``: the dual residual ``R + gamma (1-term) V(s') - V(s)`` and ``V(s)``.
+
+        ``V(s')`` carries gradients unless ``delay_value`` (target params).
+        """
+        value = self._value(tensordict, self.value_network_params)
+        next_params = (
+            self.target_value_network_params if self.delay_value else self.value_network_params
+        )
+        next_value = self._value(tensordict.get("next"), next_params)
+        if self.delay_value:
+            next_value = next_value.detach()
+        target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
+        return target - value, value
+
+    def value_loss(
+        self, tensordict: TensorDictBase, residual: Tensor | None = None
+    ) -> tuple[Tensor, dict]:
+        """The dual objective ``(1 - gamma) E[V(s0)] + E[f*(y)]`` and diagnostics."""
+        if residual is None:
+            residual, value = self.residual(tensordict)
+        else:
+            value = None
+        value_initial = self._value(
+            tensordict.get(self.tensor_keys.initial), self.value_network_params
+        )
+        gamma = self.value_estimator.gamma.to(value_initial.dtype)
+        loss = (1 - gamma) * value_initial.mean() + self.divergence.dual_term(residual)
+        metadata = {"value_initial_mean": value_initial.detach().mean()}
+        if value is not None:
+            metadata["value_mean"] = value.detach().mean()
+        return loss, metadata
+
+    def policy_weights(self, residual: Tensor) -> Tensor:
+        """Detached ``d*/d^O`` for each transition (optionally clipped at ``max_weight``)."""
+        weight = self.divergence.density_ratio(residual.detach())
+        if self.max_weight is not None:
+            weight = weight.clamp(max=self.max_weight)
+        return weight
+
+    def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> tuple[Tensor, dict]:
+        """Weighted regression of the actor onto the data action."""
+        action = tensordict.get(self.tensor_keys.action)
+        td = tensordict.select(*self.actor_network.in_keys)
+        weight = weight.reshape(tensordict.batch_size) if weight.ndim else weight
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            if self.actor_loss_type == "nll":
+                dist = self.actor_network.get_dist(td)
+                log_prob = dist.log_prob(action)
+                if log_prob.shape == action.shape and action.ndim > len(tensordict.batch_size):
+                    log_prob = log_prob.sum(-1)  # factorised distribution
+                per_sample = -log_prob
+            else:
+                pred = self.actor_network(td).get(self.tensor_keys.action)
+                per_sample = (pred - action).pow(2).sum(-1)
+        return (weight * per_sample).mean(), {}
+
+    # -- forward -------------------------------------------------------------------
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Compute ``loss_value``, ``loss_actor`` and detached diagnostics."""
+        self._check_keys(tensordict)
+        residual, value = self.residual(tensordict)
+        loss_value, metadata = self.value_loss(tensordict, residual)
+        weight = self.policy_weights(residual)
+        loss_actor, _ = self.actor_loss(tensordict, weight.squeeze(-1))
+        out = TensorDict(
+            {
+                "loss_value": loss_value,
+                "loss_actor": loss_actor,
+                "residual_mean": residual.detach().mean(),
+                "value_mean": value.detach().mean(),
+                "value_initial_mean": metadata["value_initial_mean"],
+                "weight_mean": weight.mean(),
+                "weight_zero_fraction": (weight == 0).to(weight.dtype).mean(),
+            },
+            batch_size=[],
+        )
+        self._clear_weakrefs(
+            tensordict,
+            out,
+            "actor_network_params",
+            "value_network_params",
+            "target_value_network_params",
+        )
+        return out
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return key if isinstance(key, tuple) else (key,)
+
+
+def _join(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
+    return (*_as_tuple(prefix), *_as_tuple(key))
+
+
+def _flat(key: NestedKey) -> NestedKey:
+    key = _as_tuple(key)
+    return key[0] if len(key) == 1 else key
