@@ -1,0 +1,1 @@
+"""Placeholder: tasks of this backend are being written."""

@@ -1,0 +1,144 @@
+"""The task registry: one uniform goal-conditioned interface over every backend.
+
+Every task returns a TorchRL env whose tensordicts carry (all float32 unless
+stated, ``[*batch, dim]``)::
+
+    observation, achieved_goal, desired_goal, action
+    next: observation, achieved_goal, desired_goal,
+          reward [1], done [1] bool, terminated [1] bool, truncated [1] bool,
+          is_success [1] bool
+
+and a vectorised torch ``reward_fn(achieved_goal, desired_goal)`` and
+``success_fn(achieved_goal, desired_goal)`` equal to the simulator's own, so
+that relabeling can recompute rewards for millions of samples at once. The
+reward of a step is ``reward_fn(next achieved_goal, desired_goal)`` (as
+gymnasium-robotics computes it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+
+import torch
+from torch import Tensor
+from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
+
+__all__ = [
+    "GoalTask",
+    "available_tasks",
+    "get_task",
+    "make_env",
+    "register_task",
+]
+
+GoalFn = Callable[[Tensor, Tensor], Tensor]
+
+
+@dataclass(frozen=True)
+class GoalTask:
+    """A registered goal-conditioned task.
+
+    Attributes:
+        name: registry name, e.g. ``"FetchReach"``.
+        make: ``make(*, seed=None, device="cpu", **kwargs) -> EnvBase`` building
+            one (unbatched) env that honours the key contract of this module.
+            Heavy simulator imports happen inside it.
+        obs_dim, goal_dim, action_dim: sizes of ``observation``, the goals
+            and ``action`` (actions are bounded in ``[-1, 1]``).
+        max_steps: episode length (the env truncates there).
+        reward_fn: ``(achieved_goal, desired_goal) -> reward`` (``[...]``),
+            vectorised, equal to the simulator's reward.
+        success_fn: ``(achieved_goal, desired_goal) -> bool`` (``[...]``),
+            equal to the simulator's success signal.
+        distance_fn: ``(achieved_goal, desired_goal) -> float`` (``[...]``),
+            the "final distance" metric of the paper's table 5.
+        return_offset: the discounted-return metric is
+            ``sum_t gamma^t (r_t + return_offset)``: 1 for {-1, 0} rewards
+            (the public GoFAR code), 0 for {0, 1} rewards.
+        source: where the simulation comes from (package, version, env id).
+        notes: differences from the paper's version of the task.
+    """
+
+    name: str
+    make: Callable[..., EnvBase]
+    obs_dim: int
+    goal_dim: int
+    action_dim: int
+    max_steps: int
+    reward_fn: GoalFn
+    success_fn: GoalFn
+    distance_fn: GoalFn
+    return_offset: float = 1.0
+    source: str = ""
+    notes: str = ""
+    tags: tuple[str, ...] = field(default=())
+
+
+_TASKS: dict[str, GoalTask] = {}
+
+
+def register_task(task: GoalTask, *, overwrite: bool = False) -> GoalTask:
+    """Add a task to the registry (names are case-sensitive)."""
+    if task.name in _TASKS and not overwrite:
+        raise ValueError(f"A task named {task.name!r} is already registered.")
+    _TASKS[task.name] = task
+    return task
+
+
+def available_tasks() -> list[str]:
+    """Names of all registered tasks, sorted."""
+    return sorted(_TASKS)
+
+
+def get_task(name: str | GoalTask) -> GoalTask:
+    """Look a task up by name; unknown names list the valid ones."""
+    if isinstance(name, GoalTask):
+        return name
+    try:
+        return _TASKS[name]
+    except KeyError:
+        lowered = {k.lower(): k for k in _TASKS}
+        hint = f" Did you mean {lowered[name.lower()]!r}?" if name.lower() in lowered else ""
+        raise ValueError(
+            f"Unknown task {name!r}.{hint} Valid tasks: {', '.join(available_tasks())}."
+        ) from None
+
+
+def make_env(
+    name: str | GoalTask,
+    *,
+    num_envs: int = 1,
+    seed: int | None = None,
+    device: torch.device | str = "cpu",
+    parallel: bool = False,
+    **kwargs,
+) -> EnvBase:
+    """Build a task's TorchRL env.
+
+    Args:
+        name: a registered task name (see :func:`available_tasks`).
+        num_envs: number of copies. ``1`` returns the plain env; more return a
+            batched env (batch size ``[num_envs]``).
+        seed: seeds the env (copy ``i`` of a batched env gets ``seed + i``);
+            ``None`` leaves it unseeded.
+        device: device of the returned tensordicts.
+        parallel: run copies in worker processes (:class:`~torchrl.envs.ParallelEnv`)
+            instead of in this process (:class:`~torchrl.envs.SerialEnv`, the
+            default: faster on 2 CPU cores for these simulators, see
+            ``docs/environments.md``).
+        **kwargs: forwarded to the task's builder.
+    """
+    task = get_task(name)
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
+    factory = partial(task.make, device=device, **kwargs)
+    if num_envs == 1:
+        env = factory()
+    else:
+        batched = ParallelEnv if parallel else SerialEnv
+        env = batched(num_envs, factory, device=device)
+    if seed is not None:
+        env.set_seed(seed)
+    return env
