@@ -121,8 +121,9 @@ def make_env(
         name: a registered task name (see :func:`available_tasks`).
         num_envs: number of copies. ``1`` returns the plain env; more return a
             batched env (batch size ``[num_envs]``).
-        seed: seeds the env (copy ``i`` of a batched env gets ``seed + i``);
-            ``None`` leaves it unseeded.
+        seed: seeds the env (the copies of a batched env get distinct seeds
+            derived from it by TorchRL's seed chaining); ``None`` leaves it
+            unseeded.
         device: device of the returned tensordicts.
         parallel: run copies in worker processes (:class:`~torchrl.envs.ParallelEnv`)
             instead of in this process (:class:`~torchrl.envs.SerialEnv`, the
@@ -141,4 +142,6 @@ def make_env(
         env = batched(num_envs, factory, device=device)
     if seed is not None:
         env.set_seed(seed)
+    # lets evaluate() and data tools find the task's goal functions
+    env.goal_task_name = task.name
     return env
