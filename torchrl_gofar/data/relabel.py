@@ -310,7 +310,7 @@ class HindsightRelabel(Transform):
         return tensordict  # writing to the buffer is unaffected
 
     def __repr__(self) -> str:
-        mix = {n: round(float(p), 4) for n, p in zip(STRATEGIES, self.probs) if p > 0}
+        mix = {n: round(float(p), 4) for n, p in zip(STRATEGIES, self.probs, strict=True) if p > 0}
         return (
             f"{type(self).__name__}(strategy={mix}, episodes={self.episode_start.numel()}, "
             f"rows={self._num_rows}, terminate_on_success={self.terminate_on_success})"
