@@ -1,0 +1,91 @@
+"""Collect an offline dataset (random, scripted expert, or an expert/random mixture).
+
+The paper's recipes (appendix G.3):
+
+    # FetchReach / D'ClawTurn: 1M random transitions
+    python recipes/collect.py --task FetchReach --transitions 1000000 --out datasets/FetchReach-random-1M
+
+    # Push / PickAndPlace: 10% expert + 90% random, sources not labeled
+    python recipes/collect.py --task FetchPush --transitions 1000000 \\
+        --mixture expert=0.1 random=0.9 --out datasets/FetchPush-mix-1M
+
+The same command reproduces the same dataset checksum (whatever --workers);
+an interrupted run resumes from its finished shards (``<out>.shards``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from torchrl_gofar.data import EpisodicDataset, collect
+from torchrl_gofar.envs import available_tasks, get_task
+
+
+def _parse_mixture(items: list[str]) -> list[tuple[str, float]]:
+    parts = []
+    for item in items:
+        name, _, frac = item.partition("=")
+        if name not in ("random", "expert") or not frac:
+            raise SystemExit(f"bad --mixture entry {item!r}: use expert=0.1 random=0.9")
+        parts.append((name, float(frac)))
+    if abs(sum(f for _, f in parts) - 1.0) > 1e-9:
+        raise SystemExit("--mixture fractions must sum to 1")
+    return parts
+
+
+def main(argv: list[str] | None = None) -> EpisodicDataset:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, help=f"one of {', '.join(available_tasks())}")
+    parser.add_argument("--policy", default="random", choices=["random", "expert"])
+    parser.add_argument("--mixture", nargs="+", default=None, help="e.g. expert=0.1 random=0.9")
+    size = parser.add_mutually_exclusive_group(required=True)
+    size.add_argument("--transitions", type=int)
+    size.add_argument("--episodes", type=int)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=None, help="default: all CPU cores")
+    parser.add_argument("--shard-episodes", type=int, default=50)
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--overwrite", action="store_true")
+    args = parser.parse_args(argv)
+    task = get_task(args.task)  # clear error listing the tasks
+    episodes = args.episodes or -(-args.transitions // task.max_steps)
+    common = dict(
+        seed=args.seed,
+        num_workers=args.workers,
+        shard_episodes=args.shard_episodes,
+        overwrite=args.overwrite,
+    )
+    if args.out.exists() and not args.overwrite:
+        sys.exit(f"{args.out} exists: pass --overwrite to replace it")
+    if not args.mixture:
+        ds = collect(task.name, args.policy, num_episodes=episodes, path=args.out, **common)
+    else:
+        parts = []
+        for i, (name, frac) in enumerate(_parse_mixture(args.mixture)):
+            n = round(episodes * frac)
+            part_dir = args.out.parent / f".{args.out.name}.{name}"
+            part = collect(
+                task.name,
+                name,
+                num_episodes=n,
+                work_dir=part_dir,
+                description=f"{name} ({frac:.0%} of the mixture)",
+                **{**common, "seed": args.seed * 10 + i},
+            )
+            parts.append((part, frac))
+            shutil.rmtree(part_dir, ignore_errors=True)
+        ds = EpisodicDataset.mix(parts, num_episodes=episodes, seed=args.seed)
+        ds.save(args.out, overwrite=args.overwrite)
+    ds = EpisodicDataset.load(args.out, task=task.name)
+    print(
+        json.dumps({"path": str(args.out), "checksum": ds.checksum, **ds.episode_stats()}, indent=2)
+    )
+    return ds
+
+
+if __name__ == "__main__":
+    main()

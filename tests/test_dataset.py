@@ -1,0 +1,541 @@
+"""EpisodicDataset: layout, episode index, save/load integrity, replay buffer, mixtures."""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import MemoryMappedTensor, TensorDict
+from torchrl.envs.transforms import Transform
+
+import torchrl_gofar.data.dataset as dataset_module
+from torchrl_gofar.data import (
+    FORMAT_VERSION,
+    DatasetCorruptedError,
+    DatasetError,
+    DatasetFormatError,
+    DatasetTaskMismatchError,
+    EpisodicDataset,
+    mix_datasets,
+)
+from torchrl_gofar.envs import registry
+from torchrl_gofar.envs.registry import GoalTask, register_task
+
+OBS, GOAL, ACT, T = 4, 2, 3, 6
+
+
+def _reward(ag, g):
+    return -(torch.linalg.norm(ag - g, dim=-1) > 0.5).to(torch.float32)
+
+
+def _success(ag, g):
+    return torch.linalg.norm(ag - g, dim=-1) <= 0.5
+
+
+def _distance(ag, g):
+    return torch.linalg.norm(ag - g, dim=-1)
+
+
+def _make_task(name, obs=OBS, goal=GOAL, act=ACT, steps=T):
+    def make(**kwargs):
+        raise NotImplementedError("a test task has no simulator")
+
+    return GoalTask(
+        name=name,
+        make=make,
+        obs_dim=obs,
+        goal_dim=goal,
+        action_dim=act,
+        max_steps=steps,
+        reward_fn=_reward,
+        success_fn=_success,
+        distance_fn=_distance,
+    )
+
+
+@pytest.fixture
+def task():
+    t = register_task(_make_task("_TestDataToy"), overwrite=True)
+    yield t
+    registry._TASKS.pop(t.name, None)
+
+
+@pytest.fixture
+def other_task():
+    t = register_task(_make_task("_TestDataOther"), overwrite=True)
+    yield t
+    registry._TASKS.pop(t.name, None)
+
+
+def _episodes(e=5, steps=T, seed=0, action_value=None):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(e, steps + 1, OBS, generator=g)
+    ag = torch.randn(e, steps + 1, GOAL, generator=g)
+    goal = torch.randn(e, steps, GOAL, generator=g)
+    u = torch.rand(e, steps, ACT, generator=g) * 2 - 1
+    if action_value is not None:
+        u = torch.full_like(u, action_value)
+    return obs, ag, goal, u
+
+
+def _dataset(task, e=5, seed=0, **kwargs):
+    return EpisodicDataset.from_episodes(
+        *_episodes(e, seed=seed, **kwargs),
+        task=task,
+        metadata={"policy": "random", "seeds": [seed]},
+    )
+
+
+def _variable(task, lengths=(1, 3, 7, 2)):
+    g = torch.Generator().manual_seed(1)
+    eps = [
+        {
+            "obs": torch.randn(n + 1, OBS, generator=g),
+            "ag": torch.randn(n + 1, GOAL, generator=g),
+            "g": torch.randn(n, GOAL, generator=g),
+            "actions": torch.randn(n, ACT, generator=g),
+        }
+        for n in lengths
+    ]
+    return EpisodicDataset.from_episode_list(eps, task=task, metadata={"policy": "test"}), eps
+
+
+def _leaves(td):
+    return {k: v for k, v in td.items(include_nested=True, leaves_only=True)}
+
+
+def _assert_same(a, b):
+    la, lb = _leaves(a), _leaves(b)
+    assert set(la) == set(lb)
+    for k in la:
+        assert la[k].dtype == lb[k].dtype, k
+        assert torch.equal(la[k], lb[k]), k
+
+
+# --------------------------------------------------------------------------- layout
+
+
+def test_from_episodes_layout_and_rewards(task):
+    obs, ag, goal, u = _episodes(4)
+    ds = EpisodicDataset.from_episodes(obs, ag, goal, u, task=task)
+    n = 4 * T
+    assert len(ds) == n and ds.num_episodes == 4
+    d = ds.data
+    assert torch.equal(d["observation"], obs[:, :-1].reshape(n, OBS))
+    assert torch.equal(d["next", "observation"], obs[:, 1:].reshape(n, OBS))
+    assert torch.equal(d["achieved_goal"], ag[:, :-1].reshape(n, GOAL))
+    assert torch.equal(d["next", "achieved_goal"], ag[:, 1:].reshape(n, GOAL))
+    assert torch.equal(d["desired_goal"], goal.reshape(n, GOAL))
+    assert torch.equal(d["next", "desired_goal"], goal.reshape(n, GOAL))
+    expected_r = _reward(ag[:, 1:], goal).reshape(n, 1)
+    assert torch.equal(d["next", "reward"], expected_r)
+    assert torch.equal(d["next", "is_success"], _success(ag[:, 1:], goal).reshape(n, 1))
+    assert d["next", "reward"].dtype == torch.float32 and d["next", "done"].dtype == torch.bool
+    last = (torch.arange(n) % T == T - 1).reshape(n, 1)
+    assert torch.equal(d["next", "done"], last)
+    assert torch.equal(d["next", "truncated"], last)
+    assert not d["next", "terminated"].any()
+    assert torch.equal(d["episode"], torch.arange(n) // T)
+    assert torch.equal(d["step"], torch.arange(n) % T)
+
+
+def test_from_episodes_given_reward_and_terminal(task):
+    obs, ag, goal, u = _episodes(3)
+    term = torch.zeros(3, T, dtype=torch.bool)
+    term[1, -1] = True
+    ds = EpisodicDataset.from_episodes(
+        obs, ag, goal, u, task=task, reward=torch.ones(3, T), terminated=term
+    )
+    d = ds.data
+    assert torch.equal(d["next", "reward"], torch.ones(3 * T, 1))
+    assert torch.equal(d["next", "terminated"].reshape(3, T), term)
+    assert torch.equal(d["next", "truncated"].reshape(3, T)[:, -1], torch.tensor([1, 0, 1]).bool())
+    term[0, 2] = True
+    with pytest.raises(DatasetError, match="terminated before its episode's last step"):
+        EpisodicDataset.from_episodes(obs, ag, goal, u, task=task, terminated=term)
+
+
+def test_shape_mismatch_with_task(task):
+    obs, ag, goal, u = _episodes(2)
+    with pytest.raises(DatasetTaskMismatchError, match="expected"):
+        EpisodicDataset.from_episodes(obs[..., :3], ag, goal, u, task=task)
+    with pytest.raises(DatasetError, match="expected"):
+        EpisodicDataset.from_episodes(obs, ag[:, :-1], goal, u, task=task)
+
+
+def test_episode_index_variable_length(task):
+    lengths = (1, 3, 7, 2)
+    ds, eps = _variable(task, lengths)
+    assert ds.episode_length.tolist() == list(lengths)
+    assert ds.episode_start.tolist() == [0, 1, 4, 11]
+    assert ds.episode_end.tolist() == [1, 4, 11, 13]
+    assert ds.episode_start.dtype == torch.int64
+    assert ds.data["step"].tolist() == [0, 0, 1, 2, 0, 1, 2, 3, 4, 5, 6, 0, 1]
+    assert ds.data["episode"].tolist() == [0, 1, 1, 1, 2, 2, 2, 2, 2, 2, 2, 3, 3]
+    done = ds.data["next", "done"].reshape(-1)
+    assert done.nonzero().reshape(-1).tolist() == [0, 3, 10, 12]
+    for i, ep in enumerate(eps):
+        part = ds.episode(i)
+        assert torch.equal(part["observation"], ep["obs"][:-1])
+        assert torch.equal(part["next", "observation"], ep["obs"][1:])
+        assert torch.equal(part["desired_goal"], ep["g"])
+    stats = ds.episode_stats()
+    assert stats["num_episodes"] == 4 and stats["mean_length"] == pytest.approx(13 / 4)
+    assert stats["min_length"] == 1 and stats["max_length"] == 7
+    final = ds.data["next", "is_success"].reshape(-1)[ds.episode_end - 1].float().mean()
+    assert stats["success_rate"] == pytest.approx(float(final))
+
+
+def test_episode_index_validation(task):
+    ds, _ = _variable(task)
+    base = ds.data
+
+    def broken(edit):
+        data = base.clone()
+        edit(data)
+        return data
+
+    def swap(d):  # rows of episode 2 and 3 interleaved: not contiguous
+        d["episode"][10], d["episode"][11] = 3, 2
+
+    cases = {
+        "stored contiguously": swap,
+        "step": lambda d: d["step"].__setitem__(5, 3),
+        "done must be True": lambda d: d["next", "done"].__setitem__(3, False),
+        "does not end": lambda d: d["next", "done"].__setitem__(5, True),
+        "ids start at 0": lambda d: d["episode"].add_(1),
+        "terminated | truncated": lambda d: d["next", "truncated"].__setitem__(3, False),
+    }
+    for message, edit in cases.items():
+        with pytest.raises(DatasetError, match=message):
+            EpisodicDataset(broken(edit), task=task)
+    missing = base.clone().exclude(("next", "is_success"))
+    with pytest.raises(DatasetError, match="lacks"):
+        EpisodicDataset(missing, task=task)
+    wrong_dtype = base.clone()
+    wrong_dtype["step"] = wrong_dtype["step"].int()
+    with pytest.raises(DatasetError, match="dtype"):
+        EpisodicDataset(wrong_dtype, task=task)
+
+
+# --------------------------------------------------------------------------- save / load
+
+
+def test_round_trip_memmapped(task, tmp_path):
+    ds, _ = _variable(task)
+    checksum = ds.compute_checksum()
+    out = ds.save(tmp_path / "ds")
+    assert out == (tmp_path / "ds").absolute() and ds.checksum == checksum
+    loaded = EpisodicDataset.load(tmp_path / "ds")
+    assert loaded.task is task and loaded.task_name == task.name
+    _assert_same(loaded.data, ds.data)
+    assert loaded.checksum == checksum and loaded.compute_checksum() == checksum
+    assert torch.equal(loaded.episode_start, ds.episode_start)
+    assert torch.equal(loaded.episode_length, ds.episode_length)
+    assert loaded.metadata == {"policy": "test"}
+    for key, value in _leaves(loaded.data).items():
+        assert isinstance(value, MemoryMappedTensor), key
+        assert Path(value.filename).resolve().is_relative_to((tmp_path / "ds").resolve())
+    meta = loaded.file_metadata
+    assert meta["format_version"] == FORMAT_VERSION
+    assert meta["task"] == task.name and meta["obs_dim"] == OBS and meta["goal_dim"] == GOAL
+    assert meta["action_dim"] == ACT and meta["max_steps"] == T
+    assert meta["num_transitions"] == 13 and meta["num_episodes"] == 4
+    assert meta["policy"] == "test" and "created" in meta
+    for pkg in ("torch", "torchrl", "tensordict", "numpy", "gymnasium"):
+        assert pkg in meta["versions"]
+    # the same content gives the same checksum whatever the creation time
+    ds.save(tmp_path / "again")
+    assert EpisodicDataset.load(tmp_path / "again").checksum == checksum
+    # a loaded (memory-mapped) dataset can itself be saved elsewhere
+    loaded.save(tmp_path / "copy")
+    assert EpisodicDataset.load(tmp_path / "copy").checksum == checksum
+
+
+def test_save_refuses_to_overwrite(task, tmp_path):
+    ds = _dataset(task, e=2)
+    other = _dataset(task, e=3, seed=1)
+    ds.save(tmp_path / "ds")
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        other.save(tmp_path / "ds")
+    other.save(tmp_path / "ds", overwrite=True)
+    assert EpisodicDataset.load(tmp_path / "ds").num_episodes == 3
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "keep.txt").write_text("important")
+    with pytest.raises(FileExistsError, match="not a dataset"):
+        ds.save(tmp_path / "notes", overwrite=True)
+    assert (tmp_path / "notes" / "keep.txt").read_text() == "important"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "notes"]
+
+
+@pytest.fixture
+def saved(task, tmp_path):
+    ds, _ = _variable(task)
+    ds.save(tmp_path / "ds")
+    return tmp_path / "ds"
+
+
+def _meta(path):
+    return json.loads((path / "metadata.json").read_text())
+
+
+def test_truncated_tensor_file(saved):
+    f = saved / _meta(saved)["tensors"]["observation"]["file"]
+    data = f.read_bytes()
+    f.write_bytes(data[:-5])
+    with pytest.raises(DatasetCorruptedError, match="truncated"):
+        EpisodicDataset.load(saved)
+    with pytest.raises(DatasetCorruptedError, match="truncated"):
+        EpisodicDataset.load(saved, verify=False)
+
+
+def test_flipped_byte_detected(saved):
+    f = saved / _meta(saved)["tensors"]["next/achieved_goal"]["file"]
+    data = bytearray(f.read_bytes())
+    data[7] ^= 0x01
+    f.write_bytes(bytes(data))
+    with pytest.raises(DatasetCorruptedError, match="checksum mismatch in 'next/achieved_goal'"):
+        EpisodicDataset.load(saved)
+    with pytest.warns(UserWarning, match="without checksum verification"):
+        EpisodicDataset.load(saved, verify=False)
+
+
+def test_edited_metadata_detected(saved):
+    meta = _meta(saved)
+    meta["num_transitions"] = 12
+    (saved / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetCorruptedError, match="modified"):
+        EpisodicDataset.load(saved)
+    (saved / "metadata.json").write_text('{"format": ')
+    with pytest.raises(DatasetCorruptedError, match="not valid JSON"):
+        EpisodicDataset.load(saved)
+
+
+def test_unknown_format_version(saved):
+    meta = _meta(saved)
+    meta["format_version"] = FORMAT_VERSION + 1
+    meta["metadata_sha256"] = dataset_module._metadata_digest(meta)
+    (saved / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetFormatError, match="format version"):
+        EpisodicDataset.load(saved)
+
+
+def test_wrong_task(saved, other_task):
+    with pytest.raises(
+        DatasetTaskMismatchError,
+        match="dataset was collected for _TestDataToy, you asked for _TestDataOther",
+    ):
+        EpisodicDataset.load(saved, task=other_task)
+    same_name_other_dims = _make_task("_TestDataToy", obs=OBS + 1)
+    with pytest.raises(DatasetTaskMismatchError, match="obs_dim"):
+        EpisodicDataset.load(saved, task=same_name_other_dims)
+
+
+def test_unregistered_task_loads_with_warning(saved, task):
+    registry._TASKS.pop(task.name)
+    with pytest.warns(UserWarning, match="not registered"):
+        ds = EpisodicDataset.load(saved)
+    assert ds.task is None and ds.task_name == task.name and ds.obs_dim == OBS
+
+
+def test_missing_files(saved, tmp_path):
+    with pytest.raises(FileNotFoundError):
+        EpisodicDataset.load(tmp_path / "nowhere")
+    (saved / _meta(saved)["tensors"]["next/reward"]["file"]).unlink()
+    with pytest.raises(DatasetCorruptedError, match="missing"):
+        EpisodicDataset.load(saved)
+    (saved / "metadata.json").unlink()
+    with pytest.raises(DatasetFormatError, match="no metadata.json"):
+        EpisodicDataset.load(saved)
+
+
+def test_tensordict_layout_file_checked(saved):
+    layout = saved / "data" / "meta.json"
+    layout.write_text(layout.read_text().replace('"cpu"', '"meta"', 1))
+    with pytest.raises(DatasetCorruptedError, match="meta.json"):
+        EpisodicDataset.load(saved)
+    layout.unlink()
+    with pytest.raises(DatasetCorruptedError, match="missing"):
+        EpisodicDataset.load(saved)
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def _raise(*args, **kwargs):
+    raise _Interrupt("simulated crash")
+
+
+def test_interrupted_save_leaves_nothing(task, tmp_path, monkeypatch):
+    ds = _dataset(task, e=3)
+    monkeypatch.setattr(dataset_module, "_fsync_tree", _raise)
+    with pytest.raises(_Interrupt):
+        ds.save(tmp_path / "ds")
+    assert list(tmp_path.iterdir()) == []
+    # interrupting an overwrite keeps the old dataset intact
+    monkeypatch.undo()
+    _dataset(task, e=2).save(tmp_path / "ds")
+    monkeypatch.setattr(dataset_module, "_fsync_tree", _raise)
+    with pytest.raises(_Interrupt):
+        ds.save(tmp_path / "ds", overwrite=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]
+    assert EpisodicDataset.load(tmp_path / "ds").num_episodes == 2
+
+
+@pytest.mark.parametrize("crash_in", ["_hash_files", "_fsync_tree"])
+def test_hard_crash_leaves_nothing_loadable(task, tmp_path, monkeypatch, crash_in):
+    # a crash where even the clean-up does not run (power cut, SIGKILL)
+    ds = _dataset(task, e=3)
+    monkeypatch.setattr(dataset_module, "_remove_tree", lambda path: None)
+    monkeypatch.setattr(dataset_module, crash_in, _raise)
+    with pytest.raises(_Interrupt):
+        ds.save(tmp_path / "ds")
+    assert not (tmp_path / "ds").exists()
+    (partial,) = list(tmp_path.iterdir())
+    assert partial.name.startswith(".ds.partial-")
+    with pytest.raises(DatasetFormatError):
+        EpisodicDataset.load(partial)
+    renamed = tmp_path / "renamed"
+    os.rename(partial, renamed)
+    if crash_in == "_hash_files":  # metadata.json is written last: not there yet
+        with pytest.raises(DatasetFormatError, match="no metadata.json"):
+            EpisodicDataset.load(renamed)
+
+
+# --------------------------------------------------------------------------- replay buffer
+
+
+class _Mark(Transform):
+    def _call(self, td):
+        td.set("marked", torch.ones(td.shape, dtype=torch.bool))
+        return td
+
+    def forward(self, td):
+        return self._call(td)
+
+
+def test_to_replay_buffer_no_copy(saved):
+    ds = EpisodicDataset.load(saved)
+    rb = ds.to_replay_buffer(32, transforms=[_Mark()])
+    storage = rb.storage._storage
+    for key, value in _leaves(ds.data).items():
+        assert storage.get(key).data_ptr() == value.data_ptr(), key
+        assert isinstance(storage.get(key), MemoryMappedTensor)
+    assert len(rb) == len(ds)
+    batch = rb.sample()
+    assert batch.batch_size == torch.Size([32])
+    for key in ("episode", "step", "index", "marked"):
+        assert key in batch.keys(), key
+    idx = batch["index"]
+    assert torch.equal(batch["episode"], ds.data["episode"][idx])
+    assert torch.equal(batch["step"], ds.data["step"][idx])
+    assert torch.equal(batch["observation"], ds.data["observation"][idx])
+    assert torch.equal(batch["next", "reward"], ds.data["next", "reward"][idx])
+    with pytest.raises(RuntimeError, match="doesn't allow writing"):
+        rb.extend(ds.data[:2].clone())
+
+
+def test_to_replay_buffer_in_memory_and_sampler(task):
+    from torchrl.data import SamplerWithoutReplacement
+
+    ds = _dataset(task, e=4)
+    rb = ds.to_replay_buffer(len(ds), sampler=SamplerWithoutReplacement())
+    assert rb.storage._storage["observation"].data_ptr() == ds.data["observation"].data_ptr()
+    batch = rb.sample()
+    assert sorted(batch["index"].tolist()) == list(range(len(ds)))
+
+
+# --------------------------------------------------------------------------- combining
+
+
+def _sources(task, steps=T):
+    expert = EpisodicDataset.from_episodes(
+        *_episodes(30, steps=steps, seed=1, action_value=0.5),
+        task=task,
+        metadata={"policy": "expert", "seeds": [1]},
+    )
+    rand = EpisodicDataset.from_episodes(
+        *_episodes(200, steps=steps, seed=2, action_value=-0.5),
+        task=task,
+        metadata={"policy": "random", "seeds": [2]},
+    )
+    return expert, rand
+
+
+def _expert_episodes(ds):
+    first = ds.data["action"][ds.episode_start, 0]
+    return int((first > 0).sum())
+
+
+def test_mix_exact_fractions_unlabeled(task):
+    expert, rand = _sources(task)
+    mix = EpisodicDataset.mix([(expert, 0.1), (rand, 0.9)], num_episodes=100, seed=0)
+    assert mix.num_episodes == 100 and len(mix) == 100 * T
+    assert _expert_episodes(mix) == 10
+    # no column tells the source apart
+    assert set(_leaves(mix.data)) == set(_leaves(expert.data))
+    assert torch.equal(mix.data["episode"], torch.arange(100 * T) // T)
+    # the episodes are shuffled: experts are not all first
+    expert_ids = (mix.data["action"][mix.episode_start, 0] > 0).nonzero().reshape(-1)
+    assert expert_ids.tolist() != list(range(10))
+    # every mixed episode is a whole episode of one source
+    for e in expert_ids.tolist()[:3]:
+        ep = mix.episode(e)
+        matches = (expert.data["observation"] == ep["observation"][0]).all(-1).nonzero()
+        s = int(matches[0])
+        assert torch.equal(expert.data["observation"][s : s + T], ep["observation"])
+    comp = mix.metadata["mixture"]["components"]
+    assert [c["num_episodes"] for c in comp] == [10, 90]
+    assert [c["source"]["policy"] for c in comp] == ["expert", "random"]
+    assert mix.metadata["mixture"]["seed"] == 0
+    again = mix_datasets([(expert, 0.1), (rand, 0.9)], num_episodes=100, seed=0)
+    assert again.compute_checksum() == mix.compute_checksum()
+    other = mix_datasets([(expert, 0.1), (rand, 0.9)], num_episodes=100, seed=1)
+    assert other.compute_checksum() != mix.compute_checksum()
+
+
+def test_mix_by_transitions(task):
+    expert, rand = _sources(task, steps=10)
+    mix = EpisodicDataset.mix([(expert, 0.1), (rand, 0.9)], num_transitions=1000, seed=3)
+    assert len(mix) == 1000 and mix.num_episodes == 100
+    assert _expert_episodes(mix) == 10
+    with pytest.raises(DatasetError, match="too few"):
+        EpisodicDataset.mix([(expert, 0.5), (rand, 0.5)], num_transitions=1000, seed=0)
+    with pytest.raises(DatasetError, match="sum to 1"):
+        EpisodicDataset.mix([(expert, 0.5), (rand, 0.6)], num_episodes=10, seed=0)
+    with pytest.raises(DatasetError, match="exactly one"):
+        EpisodicDataset.mix([(expert, 1.0)], seed=0)
+
+
+def test_mix_other_task_refused(task, other_task):
+    a = _dataset(task, e=3)
+    b = _dataset(other_task, e=3)
+    with pytest.raises(DatasetTaskMismatchError, match="collected for"):
+        EpisodicDataset.mix([(a, 0.5), (b, 0.5)], num_episodes=2, seed=0)
+
+
+def test_concat(task):
+    a, _ = _variable(task, (2, 3))
+    b, _ = _variable(task, (4,))
+    c = EpisodicDataset.concat([a, b])
+    assert c.episode_length.tolist() == [2, 3, 4]
+    assert c.data["episode"].tolist() == [0, 0, 1, 1, 1, 2, 2, 2, 2]
+    assert torch.equal(c.data["observation"][5:], b.data["observation"])
+    assert len(c.metadata["concat"]) == 2
+
+
+def test_constructor_accepts_ted_tensordict(task):
+    ds = _dataset(task, e=2)
+    td = TensorDict({k: v.clone() for k, v in _leaves(ds.data).items()}, batch_size=[len(ds)])
+    again = EpisodicDataset(td, task=task.name, metadata={"policy": "copy"})
+    assert again.compute_checksum() == ds.compute_checksum()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert repr(again).startswith("EpisodicDataset(task='_TestDataToy'")
+    with pytest.raises(DatasetError, match="JSON"):
+        EpisodicDataset(td, task=task, metadata={"bad": object()})

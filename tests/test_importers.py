@@ -1,0 +1,378 @@
+"""Importers: GoFAR/WGCSL pickles (restricted unpickler), Minari HDF5, OGBench npz."""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_gofar.data import (
+    DatasetError,
+    DatasetTaskMismatchError,
+    EpisodicDataset,
+    RestrictedUnpickler,
+    load_gofar_pickle,
+    load_minari,
+    load_ogbench_npz,
+    save_gofar_pickle,
+)
+from torchrl_gofar.envs import registry
+from torchrl_gofar.envs.registry import GoalTask, register_task
+
+OBS, GOAL, ACT, T = 5, 3, 2, 4
+
+
+def _reward(ag, g):
+    return -(torch.linalg.norm(ag - g, dim=-1) > 0.5).to(torch.float32)
+
+
+def _success(ag, g):
+    return torch.linalg.norm(ag - g, dim=-1) <= 0.5
+
+
+def _distance(ag, g):
+    return torch.linalg.norm(ag - g, dim=-1)
+
+
+def _task(name, obs=OBS, goal=GOAL, act=ACT, steps=T):
+    def make(**kwargs):
+        raise NotImplementedError("a test task has no simulator")
+
+    return GoalTask(
+        name=name,
+        make=make,
+        obs_dim=obs,
+        goal_dim=goal,
+        action_dim=act,
+        max_steps=steps,
+        reward_fn=_reward,
+        success_fn=_success,
+        distance_fn=_distance,
+    )
+
+
+@pytest.fixture
+def task():
+    t = register_task(_task("_TestImportToy"), overwrite=True)
+    yield t
+    registry._TASKS.pop(t.name, None)
+
+
+@pytest.fixture
+def full_state_task():  # OGBench-like: goals are observations
+    t = register_task(_task("_TestImportFullState", obs=4, goal=4, act=2, steps=5), overwrite=True)
+    yield t
+    registry._TASKS.pop(t.name, None)
+
+
+def _buffer(n=3, steps=T, seed=0):
+    rng = np.random.default_rng(seed)
+    return {
+        "o": rng.normal(size=(n, steps + 1, OBS)),  # float64, as numpy makes it
+        "ag": rng.normal(size=(n, steps + 1, GOAL)),
+        "g": rng.normal(size=(n, steps, GOAL)),
+        "u": rng.uniform(-1, 1, size=(n, steps, ACT)).astype(np.float32),
+    }
+
+
+# --------------------------------------------------------------------------- GoFAR pickle
+
+
+@pytest.mark.parametrize("protocol", [0, 2, 4, 5])
+def test_gofar_pickle_load(task, tmp_path, protocol):
+    buf = _buffer()
+    buf["info_is_success"] = np.zeros((3, T, 1))
+    buf["notes"] = collections.OrderedDict(seeds={1, 2}, name=b"wgcsl", scale=np.float32(2))
+    path = tmp_path / "buffer.pkl"
+    with open(path, "wb") as f:
+        pickle.dump(buf, f, protocol=protocol)
+    ds = load_gofar_pickle(path, task)
+    n = 3 * T
+    assert len(ds) == n and ds.num_episodes == 3
+    o = torch.as_tensor(buf["o"], dtype=torch.float32)
+    ag = torch.as_tensor(buf["ag"], dtype=torch.float32)
+    g = torch.as_tensor(buf["g"], dtype=torch.float32)
+    assert torch.equal(ds.data["observation"], o[:, :-1].reshape(n, OBS))
+    assert torch.equal(ds.data["next", "observation"], o[:, 1:].reshape(n, OBS))
+    assert torch.equal(ds.data["next", "reward"], _reward(ag[:, 1:], g).reshape(n, 1))
+    assert ds.metadata["source"]["format"] == "gofar_pickle"
+    assert ds.metadata["source"]["ignored_keys"] == ["info_is_success", "notes"]
+
+
+def test_gofar_pickle_round_trip(task, tmp_path):
+    buf = _buffer(seed=1)
+    path = tmp_path / "buffer.pkl"
+    with open(path, "wb") as f:
+        pickle.dump(buf, f)
+    ds = load_gofar_pickle(path, task)
+    out = save_gofar_pickle(ds, tmp_path / "out.pkl")
+    with open(out, "rb") as f:
+        written = RestrictedUnpickler(f).load()
+    for key in ("o", "ag", "g", "u"):
+        assert written[key].dtype == np.float32
+        np.testing.assert_array_equal(written[key], buf[key].astype(np.float32))
+    again = load_gofar_pickle(out, task)
+    assert again.compute_checksum() == ds.compute_checksum()
+    with pytest.raises(FileExistsError):
+        save_gofar_pickle(ds, out)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_gofar_pickle_refuses_variable_length(task, tmp_path):
+    eps = [
+        {
+            "obs": np.zeros((n + 1, OBS)),
+            "ag": np.zeros((n + 1, GOAL)),
+            "g": np.zeros((n, GOAL)),
+            "actions": np.zeros((n, ACT)),
+        }
+        for n in (2, 3)
+    ]
+    ds = EpisodicDataset.from_episode_list(eps, task=task)
+    with pytest.raises(DatasetError, match="fixed-length"):
+        save_gofar_pickle(ds, tmp_path / "x.pkl")
+
+
+class _Evil:
+    def __init__(self, command):
+        self.command = command
+
+    def __reduce__(self):
+        return (os.system, (self.command,))
+
+
+@pytest.mark.parametrize("protocol", [0, 4])
+def test_malicious_pickle_refused(task, tmp_path, protocol):
+    sentinel = tmp_path / "pwned"
+    for payload in (
+        {"o": _Evil(f"touch {sentinel}"), "ag": 0, "g": 0, "u": 0},
+        _Evil(f"touch {sentinel}"),
+    ):
+        path = tmp_path / "evil.pkl"
+        with open(path, "wb") as f:
+            pickle.dump(payload, f, protocol=protocol)
+        with pytest.raises(pickle.UnpicklingError, match=r"forbidden global (posix|os|nt)\.system"):
+            load_gofar_pickle(path, task)
+        assert not sentinel.exists()
+
+
+def test_pickle_other_globals_refused(task, tmp_path):
+    for obj, name in (
+        ({"o": eval}, "builtins.eval"),
+        (
+            {
+                "o": np.array([1, 2], dtype=object).tolist(),
+                "c": __import__("collections").Counter(),
+            },
+            "collections.Counter",
+        ),
+        ({"o": np.random.default_rng(0)}, "numpy.random"),
+    ):
+        path = tmp_path / "x.pkl"
+        with open(path, "wb") as f:
+            pickle.dump(obj, f)
+        with pytest.raises(pickle.UnpicklingError, match=f"forbidden global {name}"):
+            load_gofar_pickle(path, task)
+
+
+def test_gofar_pickle_bad_content(task, tmp_path):
+    path = tmp_path / "b.pkl"
+
+    def write(obj):
+        with open(path, "wb") as f:
+            pickle.dump(obj, f)
+
+    write([1, 2, 3])
+    with pytest.raises(DatasetError, match="expected a dict"):
+        load_gofar_pickle(path, task)
+    buf = _buffer()
+    del buf["g"]
+    write(buf)
+    with pytest.raises(DatasetError, match="lacks the keys"):
+        load_gofar_pickle(path, task)
+    buf = _buffer()
+    buf["o"] = buf["o"][..., :4]
+    write(buf)
+    with pytest.raises(DatasetTaskMismatchError, match="'o' has 4 features.*obs_dim=5"):
+        load_gofar_pickle(path, task)
+    buf = _buffer()
+    buf["ag"] = buf["ag"][:, :-1]
+    write(buf)
+    with pytest.raises(DatasetError, match="'ag' has shape"):
+        load_gofar_pickle(path, task)
+    write(_buffer())
+    path.write_bytes(path.read_bytes()[:-40])
+    with pytest.raises((DatasetError, pickle.UnpicklingError)):
+        load_gofar_pickle(path, task)
+
+
+# --------------------------------------------------------------------------- Minari
+
+
+def _write_minari(root, lengths, *, terminate_last=None, seed=0, dict_obs=True, total=None):
+    h5py = pytest.importorskip("h5py")
+    rng = np.random.default_rng(seed)
+    data = root / "data"
+    data.mkdir(parents=True)
+    episodes = []
+    with h5py.File(data / "main_data.hdf5", "w") as f:
+        for i, n in enumerate(lengths):
+            grp = f.create_group(f"episode_{i}")
+            grp.attrs["id"] = i
+            grp.attrs["total_steps"] = n
+            ep = {
+                "observation": rng.normal(size=(n + 1, OBS)),
+                "achieved_goal": rng.normal(size=(n + 1, GOAL)),
+                "desired_goal": np.repeat(rng.normal(size=(1, GOAL)), n + 1, 0),
+                "actions": rng.uniform(-1, 1, size=(n, ACT)),
+                "rewards": rng.normal(size=n),
+                "terminations": np.zeros(n, bool),
+                "truncations": np.zeros(n, bool),
+            }
+            if terminate_last == i:
+                ep["terminations"][-1] = True
+            else:
+                ep["truncations"][-1] = True
+            if dict_obs:
+                obs = grp.create_group("observations")
+                for k in ("observation", "achieved_goal", "desired_goal"):
+                    obs.create_dataset(k, data=ep[k])
+            else:
+                grp.create_dataset("observations", data=ep["observation"])
+            for k in ("actions", "rewards", "terminations", "truncations"):
+                grp.create_dataset(k, data=ep[k])
+            infos = grp.create_group("infos")
+            infos.create_dataset("success", data=np.zeros(n + 1, bool))
+            episodes.append(ep)
+    meta = {
+        "dataset_id": "test/toy-v0",
+        "total_episodes": len(lengths) if total is None else total,
+        "total_steps": int(sum(lengths)),
+        "data_format": "hdf5",
+        "algorithm_name": "scripted",
+        "observation_space": "{}",
+    }
+    (data / "metadata.json").write_text(json.dumps(meta))
+    return episodes
+
+
+def test_minari_load(task, tmp_path):
+    lengths = [3, 1, 4, 2, 5, 2, 3, 1, 2, 3, 4, 2]  # 12 episodes: episode_10 sorts after _9
+    eps = _write_minari(tmp_path / "toy", lengths, terminate_last=10)
+    ds = load_minari(tmp_path / "toy", task)
+    assert ds.episode_length.tolist() == lengths
+    for i in (0, 9, 10, 11):
+        part = ds.episode(i)
+        assert torch.allclose(part["observation"], torch.tensor(eps[i]["observation"][:-1]).float())
+        assert torch.allclose(
+            part["next", "achieved_goal"], torch.tensor(eps[i]["achieved_goal"][1:]).float()
+        )
+        assert torch.allclose(
+            part["desired_goal"], torch.tensor(eps[i]["desired_goal"][:-1]).float()
+        )
+    ends = ds.episode_end - 1
+    terminated = ds.data["next", "terminated"].reshape(-1)
+    assert terminated.nonzero().reshape(-1).tolist() == [int(ends[10])]
+    assert ds.data["next", "truncated"].reshape(-1)[ends].sum() == len(lengths) - 1
+    expected = _reward(ds.data["next", "achieved_goal"], ds.data["desired_goal"]).reshape(-1, 1)
+    assert torch.equal(ds.data["next", "reward"], expected)
+    assert ds.metadata["policy"] == "scripted"
+    assert ds.metadata["source"]["minari"]["dataset_id"] == "test/toy-v0"
+    file_rewards = load_minari(tmp_path / "toy" / "data", task, recompute_reward=False)
+    first = torch.tensor(eps[0]["rewards"], dtype=torch.float32)
+    assert torch.equal(file_rewards.episode(0)["next", "reward"].reshape(-1), first)
+
+
+def test_minari_errors(task, tmp_path):
+    _write_minari(tmp_path / "flat", [2, 3], dict_obs=False)
+    with pytest.raises(DatasetError, match="must be a group"):
+        load_minari(tmp_path / "flat", task)
+    _write_minari(tmp_path / "short", [2, 3], total=3)
+    with pytest.raises(DatasetError, match="incomplete"):
+        load_minari(tmp_path / "short", task)
+    with pytest.raises(FileNotFoundError, match="no Minari dataset"):
+        load_minari(tmp_path / "nothing", task)
+
+
+# --------------------------------------------------------------------------- OGBench
+
+
+def _ogbench_states(lengths, obs_dim=4, act=2, seed=0):
+    """OGBench raw layout: each trajectory stores L+1 states, terminal on the last."""
+    rng = np.random.default_rng(seed)
+    obs, actions, terminals = [], [], []
+    for n in lengths:
+        obs.append(rng.normal(size=(n + 1, obs_dim)).astype(np.float32))
+        actions.append(rng.uniform(-1, 1, size=(n + 1, act)).astype(np.float32))
+        t = np.zeros(n + 1, np.float32)
+        t[-1] = 1
+        terminals.append(t)
+    return np.concatenate(obs), np.concatenate(actions), np.concatenate(terminals)
+
+
+def test_ogbench_states_layout(full_state_task, tmp_path):
+    lengths = [5, 3, 5]
+    obs, actions, terminals = _ogbench_states(lengths)
+    path = tmp_path / "cube.npz"
+    np.savez(
+        path,
+        observations=obs,
+        actions=actions,
+        terminals=terminals,
+        qpos=np.zeros((len(obs), 7), np.float32),
+    )
+    ds = load_ogbench_npz(path, full_state_task)
+    assert ds.episode_length.tolist() == lengths
+    assert len(ds) == len(obs) - len(lengths)
+    start = 0
+    for i, n in enumerate(lengths):
+        part = ds.episode(i)
+        rows = slice(start, start + n)
+        assert torch.equal(part["observation"], torch.from_numpy(obs[rows]))
+        assert torch.equal(
+            part["next", "observation"], torch.from_numpy(obs[start + 1 : start + n + 1])
+        )
+        assert torch.equal(part["action"], torch.from_numpy(actions[rows]))
+        final = torch.from_numpy(obs[start + n])
+        assert torch.equal(part["desired_goal"], final.expand(n, -1))
+        assert bool(part["next", "is_success"][-1])  # the final goal is reached at the end
+        start += n + 1
+    assert not ds.data["next", "terminated"].any()
+    assert ds.metadata["source"]["ignored_keys"] == ["qpos"]
+
+
+def test_ogbench_goal_fn_and_transitions_layout(task, full_state_task, tmp_path):
+    lengths = [3, 2]
+    obs, actions, terminals = _ogbench_states(lengths, obs_dim=OBS, act=ACT)
+    path = tmp_path / "s.npz"
+    np.savez(path, observations=obs, actions=actions, terminals=terminals)
+    with pytest.raises(DatasetTaskMismatchError, match="achieved_goal_fn"):
+        load_ogbench_npz(path, task)
+    ds = load_ogbench_npz(path, task, achieved_goal_fn=lambda o: o[:, :GOAL])
+    assert torch.equal(ds.data["achieved_goal"], ds.data["observation"][:, :GOAL])
+    with pytest.raises(DatasetTaskMismatchError, match="returned shape"):
+        load_ogbench_npz(path, task, achieved_goal_fn=lambda o: o[:, :1])
+    with pytest.raises(DatasetTaskMismatchError, match="obs_dim"):
+        load_ogbench_npz(path, full_state_task)
+    # the same data as one transition per row, with next_observations
+    keep = terminals == 0
+    nxt = np.concatenate([[False], keep[:-1]])
+    ends = np.concatenate([terminals[1:], [1]])[keep]
+    path2 = tmp_path / "t.npz"
+    np.savez(
+        path2,
+        observations=obs[keep],
+        next_observations=obs[nxt],
+        actions=actions[keep],
+        terminals=ends,
+    )
+    ds2 = load_ogbench_npz(path2, task, achieved_goal_fn=lambda o: o[:, :GOAL])
+    assert ds2.compute_checksum() == ds.compute_checksum()
+    np.savez(tmp_path / "bad.npz", observations=obs, actions=actions)
+    with pytest.raises(DatasetError, match="lacks the keys"):
+        load_ogbench_npz(tmp_path / "bad.npz", task)

@@ -1,0 +1,54 @@
+"""Offline data: episodic datasets on TorchRL storage and importers of public formats.
+
+See ``docs/data.md``.
+"""
+
+from torchrl_gofar.data.collect import collect, make_policy
+from torchrl_gofar.data.dataset import (
+    FORMAT_VERSION,
+    DatasetCorruptedError,
+    DatasetError,
+    DatasetFormatError,
+    DatasetTaskMismatchError,
+    EpisodicDataset,
+    mix_datasets,
+)
+from torchrl_gofar.data.experts import (
+    SCRIPTED_EXPERTS,
+    FetchPickAndPlaceExpert,
+    FetchPushExpert,
+    FetchReachExpert,
+    RandomPolicy,
+)
+from torchrl_gofar.data.importers import (
+    RestrictedUnpickler,
+    load_gofar_pickle,
+    load_minari,
+    load_ogbench_npz,
+    save_gofar_pickle,
+)
+from torchrl_gofar.data.relabel import STRATEGIES, HindsightRelabel
+
+__all__ = [
+    "STRATEGIES",
+    "SCRIPTED_EXPERTS",
+    "FetchPickAndPlaceExpert",
+    "FetchPushExpert",
+    "FetchReachExpert",
+    "HindsightRelabel",
+    "RandomPolicy",
+    "collect",
+    "make_policy",
+    "FORMAT_VERSION",
+    "DatasetCorruptedError",
+    "DatasetError",
+    "DatasetFormatError",
+    "DatasetTaskMismatchError",
+    "EpisodicDataset",
+    "RestrictedUnpickler",
+    "load_gofar_pickle",
+    "load_minari",
+    "load_ogbench_npz",
+    "mix_datasets",
+    "save_gofar_pickle",
+]

@@ -1,0 +1,214 @@
+"""Collect offline datasets with any policy, on all CPU cores, reproducibly.
+
+Episodes are grouped in fixed shards of ``shard_episodes`` episodes; shard
+``k`` seeds its environment and its policy with ``seed * 100003 + k``. Workers
+(processes) take shards in any order, each written atomically to a work
+directory, so that:
+
+* the same command produces the same dataset (and checksum) whatever the
+  number of workers;
+* an interrupted run resumes from the shards already on disk;
+* nothing half-written is ever loaded: the final dataset is saved atomically
+  by :meth:`EpisodicDataset.save` once every shard is there.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_gofar.data.dataset import EpisodicDataset
+from torchrl_gofar.data.experts import SCRIPTED_EXPERTS, RandomPolicy
+
+__all__ = ["collect", "make_policy"]
+
+PolicySpec = str | Callable[[TensorDictBase], TensorDictBase]
+
+
+def make_policy(spec: PolicySpec, task: str, seed: int):
+    """Resolve a policy spec: ``"random"``, ``"expert"`` (the task's scripted
+    expert), a zero-argument factory marked with ``factory=True`` attribute, or
+    a policy callable used as is."""
+    from torchrl_gofar.envs import get_task
+
+    if isinstance(spec, str):
+        if spec == "random":
+            return RandomPolicy(
+                get_task(task).action_dim, generator=torch.Generator().manual_seed(seed)
+            )
+        if spec == "expert":
+            if task in SCRIPTED_EXPERTS:
+                return SCRIPTED_EXPERTS[task]()
+            from torchrl_gofar.envs import dclaw
+
+            if task == "DClawTurn" and hasattr(dclaw, "DClawScriptedPolicy"):
+                return dclaw.DClawScriptedPolicy()
+            raise ValueError(
+                f"No scripted expert for {task!r} (experts exist for "
+                f"{sorted(SCRIPTED_EXPERTS)}); pass a trained policy instead."
+            )
+        raise ValueError(f"Unknown policy {spec!r}: use 'random', 'expert' or a policy object.")
+    if getattr(spec, "factory", False):
+        return spec()
+    return spec
+
+
+def _shard_seed(seed: int, shard: int) -> int:
+    return seed * 100003 + shard
+
+
+def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episodes: int, out: str):
+    """Worker: roll out ``episodes`` episodes and save them to ``out`` atomically."""
+    from torchrl_gofar.envs import get_task, make_env
+
+    torch.set_num_threads(1)
+    shard_seed = _shard_seed(seed, shard)
+    torch.manual_seed(shard_seed)
+    env = make_env(task, seed=shard_seed)
+    actor = make_policy(policy, task, shard_seed)
+    steps = get_task(task).max_steps
+    records = []
+    with torch.no_grad():
+        for _ in range(episodes):
+            td = env.rollout(steps, actor, break_when_any_done=True)
+            nxt = td.get("next")
+            records.append(
+                {
+                    "obs": torch.cat([td["observation"], nxt["observation"][-1:]]),
+                    "ag": torch.cat([td["achieved_goal"], nxt["achieved_goal"][-1:]]),
+                    "g": td["desired_goal"],
+                    "actions": td["action"],
+                    "reward": nxt["reward"].reshape(-1),
+                    "is_success": nxt["is_success"].reshape(-1),
+                    "terminated": nxt["terminated"].reshape(-1),
+                }
+            )
+    env.close()
+    tmp = f"{out}.tmp{os.getpid()}"
+    torch.save(records, tmp)
+    os.replace(tmp, out)  # atomic: a shard file is complete or absent
+    return shard, sum(int(r["actions"].shape[0]) for r in records)
+
+
+def collect(
+    task: str,
+    policy: PolicySpec = "random",
+    *,
+    num_episodes: int | None = None,
+    num_transitions: int | None = None,
+    seed: int = 0,
+    num_workers: int | None = None,
+    shard_episodes: int = 50,
+    work_dir: str | os.PathLike | None = None,
+    path: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    description: str | None = None,
+) -> EpisodicDataset:
+    """Collect a dataset of ``task`` episodes with ``policy``.
+
+    Args:
+        task: a registered task name.
+        policy: ``"random"`` (uniform actions), ``"expert"`` (the task's
+            scripted expert) or a picklable TorchRL policy (or a factory with a
+            ``factory = True`` attribute, e.g. one loading a checkpoint in the
+            worker).
+        num_episodes / num_transitions: size (give one; transitions are rounded
+            up to whole episodes of the task's length).
+        seed: base seed (shard ``k`` uses ``seed * 100003 + k``).
+        num_workers: processes (default: all CPU cores); ``0`` runs in-process.
+        shard_episodes: episodes per shard (the unit of resumption).
+        work_dir: where shards are kept (default ``<path>.shards`` or a
+            temporary directory); shards found there are reused (resume).
+        path: if given, the dataset is saved there (atomically) and the shards
+            are removed.
+        overwrite: replace an existing dataset at ``path``.
+        progress: show a progress bar with transitions/s.
+        description: policy description recorded in the metadata.
+    """
+    from torchrl_gofar.envs import get_task
+
+    goal_task = get_task(task)
+    if (num_episodes is None) == (num_transitions is None):
+        raise ValueError("Give exactly one of num_episodes and num_transitions.")
+    if num_episodes is None:
+        if num_transitions <= 0:
+            raise ValueError(f"num_transitions must be positive, got {num_transitions}.")
+        num_episodes = -(-num_transitions // goal_task.max_steps)
+    if num_episodes <= 0 or shard_episodes <= 0:
+        raise ValueError("num_episodes and shard_episodes must be positive.")
+    if path is not None and Path(path).exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it.")
+    if work_dir is None:
+        if path is not None:
+            work_dir = f"{Path(path)}.shards"
+        else:
+            import tempfile
+
+            work_dir = tempfile.mkdtemp(prefix=f"collect_{task}_")
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    workers = os.cpu_count() or 1 if num_workers is None else num_workers
+
+    shards = [
+        (k, min(shard_episodes, num_episodes - k * shard_episodes))
+        for k in range(-(-num_episodes // shard_episodes))
+    ]
+    files = {k: work / f"shard_{k:06d}.pt" for k, _ in shards}
+    todo = [(k, n) for k, n in shards if not files[k].exists()]
+    done_steps = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_episodes * goal_task.max_steps, unit="tr", desc=f"collect {task}")
+        bar.update((len(shards) - len(todo)) * shard_episodes * goal_task.max_steps)
+    start = time.perf_counter()
+
+    def _advance(n: int) -> None:
+        nonlocal done_steps
+        done_steps += n
+        if bar is not None:
+            bar.update(n)
+            bar.set_postfix(tr_s=f"{done_steps / (time.perf_counter() - start):.0f}")
+
+    if workers == 0 or len(todo) <= 1:
+        for k, n in todo:
+            _advance(_collect_shard(task, policy, seed, k, n, str(files[k]))[1])
+    else:
+        ctx = mp.get_context("spawn")  # fresh interpreters: no forked simulator/thread state
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            futures = [
+                pool.submit(_collect_shard, task, policy, seed, k, n, str(files[k]))
+                for k, n in todo
+            ]
+            for fut in as_completed(futures):
+                _advance(fut.result()[1])
+    if bar is not None:
+        bar.close()
+
+    episodes: list[dict[str, Any]] = []
+    for k, _ in shards:
+        episodes.extend(torch.load(files[k], weights_only=True))
+    metadata = {
+        "policy": description or (policy if isinstance(policy, str) else repr(policy)),
+        "seeds": {"base": seed, "shard_seed": "seed * 100003 + shard"},
+        "shard_episodes": shard_episodes,
+        "collection_seconds": round(time.perf_counter() - start, 1),
+        "task_source": goal_task.source,
+    }
+    dataset = EpisodicDataset.from_episode_list(episodes, task=task, metadata=metadata)
+    if path is not None:
+        dataset.save(path, overwrite=overwrite)
+        for f in files.values():
+            f.unlink(missing_ok=True)
+        work.rmdir() if not any(work.iterdir()) else None
+    return dataset
