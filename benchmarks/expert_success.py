@@ -12,14 +12,14 @@ from __future__ import annotations
 import argparse
 import time
 
-from torchrl_gofar.data.experts import SCRIPTED_EXPERTS, RandomPolicy
+from torchrl_gofar.data.experts import EXPERT_TASKS, RandomPolicy, scripted_expert
 from torchrl_gofar.envs import get_task
 from torchrl_gofar.evaluation import evaluate
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=sorted(SCRIPTED_EXPERTS))
+    parser.add_argument("--tasks", nargs="+", default=list(EXPERT_TASKS))
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=2)
@@ -30,7 +30,7 @@ def main() -> None:
     for name in args.tasks:
         task = get_task(name)
         for label, policy in (
-            ("scripted expert", SCRIPTED_EXPERTS[name]()),
+            ("scripted expert", scripted_expert(name)),
             ("random", RandomPolicy(task.action_dim)),
         ):
             start = time.perf_counter()

@@ -9,7 +9,7 @@ import pytest
 
 from torchrl_gofar.divergences import _REGISTRY
 
-DOCS = sorted((Path(__file__).resolve().parents[1] / "docs").glob("*.md"))
+DOCS = sorted((Path(__file__).resolve().parents[1] / "docs").rglob("*.md"))
 PAGES = [p for p in DOCS if "```python" in p.read_text()]
 
 

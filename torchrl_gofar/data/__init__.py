@@ -14,11 +14,13 @@ from torchrl_gofar.data.dataset import (
     mix_datasets,
 )
 from torchrl_gofar.data.experts import (
+    EXPERT_TASKS,
     SCRIPTED_EXPERTS,
     FetchPickAndPlaceExpert,
     FetchPushExpert,
     FetchReachExpert,
     RandomPolicy,
+    scripted_expert,
 )
 from torchrl_gofar.data.importers import (
     RestrictedUnpickler,
@@ -30,7 +32,9 @@ from torchrl_gofar.data.importers import (
 from torchrl_gofar.data.relabel import STRATEGIES, HindsightRelabel
 
 __all__ = [
+    "EXPERT_TASKS",
     "STRATEGIES",
+    "scripted_expert",
     "SCRIPTED_EXPERTS",
     "FetchPickAndPlaceExpert",
     "FetchPushExpert",

@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_gofar.data.dataset import EpisodicDataset
-from torchrl_gofar.data.experts import SCRIPTED_EXPERTS, RandomPolicy
+from torchrl_gofar.data.experts import RandomPolicy, scripted_expert
 
 __all__ = ["collect", "make_policy"]
 
@@ -45,16 +45,7 @@ def make_policy(spec: PolicySpec, task: str, seed: int):
                 get_task(task).action_dim, generator=torch.Generator().manual_seed(seed)
             )
         if spec == "expert":
-            if task in SCRIPTED_EXPERTS:
-                return SCRIPTED_EXPERTS[task]()
-            from torchrl_gofar.envs import dclaw
-
-            if task == "DClawTurn" and hasattr(dclaw, "DClawScriptedPolicy"):
-                return dclaw.DClawScriptedPolicy()
-            raise ValueError(
-                f"No scripted expert for {task!r} (experts exist for "
-                f"{sorted(SCRIPTED_EXPERTS)}); pass a trained policy instead."
-            )
+            return scripted_expert(task)
         raise ValueError(f"Unknown policy {spec!r}: use 'random', 'expert' or a policy object.")
     if getattr(spec, "factory", False):
         return spec()

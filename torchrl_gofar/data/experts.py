@@ -24,11 +24,14 @@ from tensordict import TensorDictBase
 from torch import Tensor
 
 __all__ = [
+    "ActionFunctionPolicy",
+    "EXPERT_TASKS",
     "FetchPickAndPlaceExpert",
     "FetchPushExpert",
     "FetchReachExpert",
     "RandomPolicy",
     "SCRIPTED_EXPERTS",
+    "scripted_expert",
 ]
 
 
@@ -190,3 +193,40 @@ SCRIPTED_EXPERTS = {
     "FetchPush": FetchPushExpert,
     "FetchPickAndPlace": FetchPickAndPlaceExpert,
 }
+
+
+class ActionFunctionPolicy(_Expert):
+    """Wrap ``fn(observation, desired_goal) -> action`` as a policy (picklable if fn is)."""
+
+    def __init__(self, fn, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.fn = fn
+
+    def act(self, observation: Tensor, goal: Tensor) -> Tensor:
+        return self.fn(observation, goal)
+
+    def __repr__(self) -> str:
+        return f"ActionFunctionPolicy({getattr(self.fn, '__name__', self.fn)})"
+
+
+#: every task with a scripted expert (the Fetch ones above, the D'ClawTurn
+#: re-creation's and dm-control reacher's, defined next to their envs)
+EXPERT_TASKS = (*SCRIPTED_EXPERTS, "DClawTurn", "DMCReacher")
+
+
+def scripted_expert(task: str):
+    """The scripted expert policy of ``task`` (see :data:`EXPERT_TASKS`)."""
+    if task in SCRIPTED_EXPERTS:
+        return SCRIPTED_EXPERTS[task]()
+    if task == "DClawTurn":
+        from torchrl_gofar.envs.dclaw import DClawScriptedPolicy
+
+        return DClawScriptedPolicy()
+    if task == "DMCReacher":
+        from torchrl_gofar.envs.dm_control_tasks import reacher_scripted_action
+
+        return ActionFunctionPolicy(reacher_scripted_action)
+    raise ValueError(
+        f"No scripted expert for {task!r} (experts exist for {list(EXPERT_TASKS)}); "
+        "train one (recipes/train_her_expert.py) and pass the policy instead."
+    )

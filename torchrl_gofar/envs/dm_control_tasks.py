@@ -23,8 +23,7 @@ episode length change:
 * no termination; ``truncated`` after ``max_steps`` steps.
 
 See ``docs/environments/dm_control.md`` for the per-task specification and
-measured success rates (``python -m torchrl_gofar.envs.dm_control_tasks``
-re-measures them).
+measured success rates (:func:`main` re-measures them).
 """
 
 from __future__ import annotations
@@ -51,11 +50,13 @@ __all__ = [
     "REACHER_MAX_STEPS",
     "bring_ball_goal_fns",
     "bring_ball_task",
+    "main",
     "measure_success",
     "reacher_goal_fns",
     "reacher_scripted_action",
     "reacher_scripted_policy",
     "reacher_task",
+    "reacher_threshold",
 ]
 
 # ---------------------------------------------------------------------------
@@ -98,7 +99,8 @@ def _inclusive_threshold_fns(distance_fn: GoalFn, threshold: float):
 
     Distances are computed in the inputs' dtype; a float64 input reproduces
     dm-control's float64 computation exactly (``torch.linalg.vector_norm``
-    rounds like ``np.linalg.norm``).
+    rounds like ``np.linalg.norm``). :class:`DMCGoalEnv` applies the same
+    operations to one distance per step.
     """
 
     def reward_fn(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
@@ -235,6 +237,17 @@ class DMCGoalEnv(EnvBase):
     and ``is_success`` are ``reward_fn`` / ``success_fn`` of the float32 goals
     of the step's next state; ``is_success`` at reset describes the initial
     state. ``physics`` gives the MuJoCo physics (dm-control ``Physics``).
+
+    Args:
+        domain, task: the dm-control suite task (``suite.load(domain, task)``).
+        reader_cls: ``reader_cls(physics)`` returns a callable
+            ``(physics, suite_observation) -> (observation, achieved, desired)``
+            of float64 arrays, with ``obs_dim`` / ``goal_dim`` attributes.
+        distance_fn, threshold: ``reward = -(d > threshold)`` and
+            ``is_success = d <= threshold`` with ``d = distance_fn(ag, dg)``
+            (the operations of the task's ``reward_fn`` / ``success_fn``).
+        seed: seed of the suite's ``task.random`` (``None``: fresh entropy).
+        device: device of the tensordicts.
     """
 
     def __init__(
@@ -242,8 +255,8 @@ class DMCGoalEnv(EnvBase):
         domain: str,
         task: str,
         reader_cls,
-        reward_fn: GoalFn,
-        success_fn: GoalFn,
+        distance_fn: GoalFn,
+        threshold: float,
         *,
         seed: int | None = None,
         device: torch.device | str = "cpu",
@@ -252,8 +265,8 @@ class DMCGoalEnv(EnvBase):
         self._dmc = _load_suite(domain, task, seed)
         self.physics = self._dmc.physics
         self._reader = reader_cls(self.physics)
-        self._reward_fn = reward_fn
-        self._success_fn = success_fn
+        self._distance_fn = distance_fn
+        self._threshold = threshold
         self._cpu = self.device is None or self.device.type == "cpu"
         action_dim = int(self._dmc.action_spec().shape[0])
         obs_dim, goal_dim = self._reader.obs_dim, self._reader.goal_dim
@@ -278,17 +291,18 @@ class DMCGoalEnv(EnvBase):
         obs, ag, dg = self._reader(self.physics, observation)
         achieved = torch.from_numpy(ag.astype(np.float32))
         desired = torch.from_numpy(dg.astype(np.float32))
+        distance = self._distance_fn(achieved, desired).reshape(1)
         out = {
             "observation": torch.from_numpy(obs.astype(np.float32)),
             "achieved_goal": achieved,
             "desired_goal": desired,
-            "is_success": self._success_fn(achieved, desired).reshape(1),
+            "is_success": distance <= self._threshold,
             "done": torch.zeros(1, dtype=torch.bool),
             "terminated": torch.zeros(1, dtype=torch.bool),
             "truncated": torch.zeros(1, dtype=torch.bool),
         }
         if with_reward:
-            out["reward"] = self._reward_fn(achieved, desired).reshape(1)
+            out["reward"] = -(distance > self._threshold).to(torch.float32)
         td = TensorDict(out, batch_size=())
         return td if self._cpu else td.to(self.device)
 
@@ -310,11 +324,10 @@ class DMCGoalEnv(EnvBase):
 # ---------------------------------------------------------------------------
 
 
-def _build(domain, task, reader_cls, fns, max_steps, seed, device) -> TransformedEnv:
+def _build(domain, task, reader_cls, distance_fn, threshold, max_steps, seed, device):
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
-    reward_fn, success_fn, _ = fns
-    base = DMCGoalEnv(domain, task, reader_cls, reward_fn, success_fn, device=device)
+    base = DMCGoalEnv(domain, task, reader_cls, distance_fn, threshold, device=device)
     env = TransformedEnv(base, StepCounter(max_steps=max_steps))
     if seed is not None:
         env.set_seed(seed)
@@ -332,6 +345,7 @@ def reacher_task(
     goal functions; the registered ``"DMCReacher"`` is ``reacher_task()``.
     """
     fns = reacher_goal_fns(difficulty)
+    threshold = reacher_threshold(difficulty)
     fixed_difficulty = difficulty
 
     def make(*, seed=None, device="cpu", max_steps=max_steps, difficulty=difficulty):
@@ -340,9 +354,10 @@ def reacher_task(
                 f"{name} is reacher-{fixed_difficulty} (its reward_fn uses that threshold); "
                 f"build reacher-{difficulty} with make_env(reacher_task({difficulty!r}))."
             )
-        return _build("reacher", difficulty, _ReacherReader, fns, max_steps, seed, device)
+        return _build(
+            "reacher", difficulty, _ReacherReader, fns[2], threshold, max_steps, seed, device
+        )
 
-    threshold = reacher_threshold(difficulty)
     return GoalTask(
         name=name,
         make=make,
@@ -371,7 +386,16 @@ def bring_ball_task(max_steps: int = BRING_BALL_MAX_STEPS, name: str = "DMCBring
     fns = bring_ball_goal_fns()
 
     def make(*, seed=None, device="cpu", max_steps=max_steps):
-        return _build("manipulator", "bring_ball", _BringBallReader, fns, max_steps, seed, device)
+        return _build(
+            "manipulator",
+            "bring_ball",
+            _BringBallReader,
+            fns[2],
+            _MANIPULATOR_CLOSE,
+            max_steps,
+            seed,
+            device,
+        )
 
     return GoalTask(
         name=name,
@@ -390,8 +414,9 @@ def bring_ball_task(max_steps: int = BRING_BALL_MAX_STEPS, name: str = "DMCBring
             "site distance sqrt(dx^2 + 0.001^2 + dz^2) <= _CLOSE = 0.01 (the target "
             "ghost is 1 mm off the plane); reward -(d > 0.01); "
             f"{max_steps} steps instead of the suite's 1000; observation = the suite's "
-            "fully-observable features without target_pos. Hard: random actions never "
-            "bring the ball, only episodes that start with the ball in the target succeed."
+            "fully-observable features without target_pos. Hard: random actions end in "
+            "success in 0 of 200 episodes (only balls that start in the target succeed, "
+            "briefly)."
         ),
         tags=("dm_control", "manipulator"),
     )
@@ -417,22 +442,20 @@ def reacher_scripted_action(
     ``clip(kp * (q* - q) - kd * dq, -1, 1)``.
     """
     q, dq = observation[..., :2], observation[..., 2:4]
-    gx, gy = desired_goal[..., 0], desired_goal[..., 1]
+    gx, gy = desired_goal[..., :1], desired_goal[..., 1:2]
     link = _REACHER_LINK
-    cos2 = ((gx**2 + gy**2 - 2 * link**2) / (2 * link**2)).clamp(-1.0, 1.0)
-    base = torch.acos(cos2).clamp(max=_REACHER_WRIST_LIMIT)
-    best, best_cost = None, None
-    for sign in (1.0, -1.0):
-        q2 = sign * base
-        q1 = torch.atan2(gy, gx) - torch.atan2(link * torch.sin(q2), link + link * torch.cos(q2))
-        err = torch.stack([_wrap_angle(q1 - q[..., 0]), q2 - q[..., 1]], dim=-1)
-        cost = err.abs().sum(-1, keepdim=True)
-        if best is None:
-            best, best_cost = err, cost
-        else:
-            best = torch.where(cost < best_cost, err, best)
-            best_cost = torch.minimum(cost, best_cost)
-    return (kp * best - kd * dq).clamp(-1.0, 1.0)
+    cos2 = ((gx * gx + gy * gy - 2 * link**2) / (2 * link**2)).clamp(-1.0, 1.0)
+    # both elbow branches side by side: [..., 2]
+    q2 = torch.acos(cos2).clamp(max=_REACHER_WRIST_LIMIT) * _BRANCHES.to(observation)
+    # atan2(L2 sin q2, L1 + L2 cos q2) with L1 = L2
+    q1 = torch.atan2(gy, gx) - torch.atan2(torch.sin(q2), 1.0 + torch.cos(q2))
+    err1, err2 = _wrap_angle(q1 - q[..., :1]), q2 - q[..., 1:2]
+    pick = (err1.abs() + err2.abs()).argmin(dim=-1, keepdim=True)
+    err = torch.cat([err1.gather(-1, pick), err2.gather(-1, pick)], dim=-1)
+    return (kp * err - kd * dq).clamp(-1.0, 1.0)
+
+
+_BRANCHES = torch.tensor([1.0, -1.0])
 
 
 def reacher_scripted_policy(tensordict: TensorDictBase) -> TensorDictBase:
@@ -469,34 +492,42 @@ def measure_success(
         final += float(success[-1])
         anyhit += float(success.any())
         initial += float(td.get("is_success")[0])
-        dist += float(task.distance_fn(td.get(("next", "achieved_goal"))[-1], td.get("desired_goal")[-1]))
+        dist += float(
+            task.distance_fn(td.get(("next", "achieved_goal"))[-1], td.get("desired_goal")[-1])
+        )
     env.close()
     n = float(episodes)
-    return {"final": final / n, "any": anyhit / n, "initial": initial / n, "final_distance": dist / n}
+    return {
+        "final": final / n,
+        "any": anyhit / n,
+        "initial": initial / n,
+        "final_distance": dist / n,
+    }
 
 
 register_task(reacher_task())
 register_task(bring_ball_task())
 
 
-def _main() -> None:  # pragma: no cover - measurement entry point
+def main(argv: list[str] | None = None) -> None:  # pragma: no cover - measurement entry point
+    """Print random / scripted success rates (``--episodes``, ``--seed``) of both tasks.
+
+    Run it as ``python -c "from torchrl_gofar.envs.dm_control_tasks import main; main()"``.
+    """
     parser = argparse.ArgumentParser(description="Measure random / scripted success rates.")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    easy = reacher_task("easy", name="DMCReacherEasy")
     rows = [
-        ("DMCReacher", "random", None, {}),
-        ("DMCReacher", "scripted", reacher_scripted_policy, {}),
-        ("DMCReacherEasy", "random", None, {}),
-        ("DMCReacherEasy", "scripted", reacher_scripted_policy, {}),
-        ("DMCBringBall", "random", None, {}),
+        ("DMCReacher", "random", None),
+        ("DMCReacher", "scripted", reacher_scripted_policy),
+        (easy, "random", None),
+        (easy, "scripted", reacher_scripted_policy),
+        ("DMCBringBall", "random", None),
     ]
-    for name, label, policy, kwargs in rows:
-        task = reacher_task("easy", name="DMCReacherEasy") if name == "DMCReacherEasy" else name
-        stats = measure_success(task, policy, episodes=args.episodes, seed=args.seed, **kwargs)
+    for task, label, policy in rows:
+        stats = measure_success(task, policy, episodes=args.episodes, seed=args.seed)
+        name = task if isinstance(task, str) else task.name
         print(f"{name:15s} {label:9s} " + " ".join(f"{k}={v:.3f}" for k, v in stats.items()))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _main()
