@@ -6,12 +6,15 @@ from torchrl_gofar.divergences import (
     get_divergence,
     register_divergence,
 )
+from torchrl_gofar.evaluation import EvaluationResult, evaluate
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "EvaluationResult",
     "FDivergence",
     "available_divergences",
+    "evaluate",
     "get_divergence",
     "register_divergence",
     "__version__",

@@ -31,6 +31,55 @@ NEXT_FLAGS = {
 }
 
 
+def _numpy_order_square_sum(diff: Tensor) -> Tensor:
+    """``sum(diff**2, -1)`` added in the order numpy's ``add.reduce`` uses.
+
+    numpy sums short rows left to right and rows of 8-128 elements with eight
+    interleaved accumulators (its pairwise summation); matching the order makes
+    the float64 result bit-identical to ``np.linalg.norm(..., axis=-1) ** 2``'s
+    argument.
+    """
+    sq = diff * diff
+    n = sq.shape[-1]
+    if n < 8:
+        total = sq[..., 0]
+        for i in range(1, n):
+            total = total + sq[..., i]
+        return total
+    if n > 128:
+        return sq.sum(-1)  # numpy splits recursively beyond 128: not matched
+    acc = [sq[..., i] for i in range(8)]
+    last = n - n % 8
+    for i in range(8, last, 8):
+        acc = [acc[j] + sq[..., i + j] for j in range(8)]
+    total = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+    for i in range(last, n):
+        total = total + sq[..., i]
+    return total
+
+
+def _square_bounds(threshold: float) -> tuple[float, float]:
+    """Doubles ``(hi, lo)`` with ``sqrt(s) <= t  <=>  s <= hi`` and ``sqrt(s) < t  <=>  s < lo``.
+
+    ``sqrt`` here is the correctly rounded float64 square root numpy uses. Torch's
+    vectorised float64 ``sqrt`` is not always correctly rounded on some CPUs, so
+    the goal functions compare squared distances with these exact bounds.
+    """
+    import math
+
+    hi = threshold * threshold
+    while math.sqrt(hi) > threshold:
+        hi = math.nextafter(hi, -math.inf)
+    while math.sqrt(math.nextafter(hi, math.inf)) <= threshold:
+        hi = math.nextafter(hi, math.inf)
+    lo = threshold * threshold
+    while math.sqrt(lo) < threshold:
+        lo = math.nextafter(lo, math.inf)
+    while math.sqrt(math.nextafter(lo, -math.inf)) >= threshold:
+        lo = math.nextafter(lo, -math.inf)
+    return hi, lo
+
+
 def threshold_goal_fns(threshold: float):
     """``(reward_fn, success_fn, distance_fn)`` of the distance-threshold family.
 
@@ -38,18 +87,24 @@ def threshold_goal_fns(threshold: float):
     asymmetry at the threshold: ``reward = -(d > threshold)`` (so ``d ==
     threshold`` earns 0) while ``is_success = d < threshold`` (so ``d ==
     threshold`` is not a success), with ``d = ||achieved - desired||_2`` over
-    the last axis.
+    the last axis. On float64 inputs the decisions are bit-identical to the
+    simulator's numpy computation, exactly-at-threshold pairs included: the
+    squared distance is summed in numpy's order and compared, in float64, with
+    squared bounds derived from the correctly rounded square root.
     """
+    hi, lo = _square_bounds(float(threshold))
 
     def distance_fn(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
         return torch.linalg.vector_norm(achieved_goal - desired_goal, dim=-1)
 
+    def _square(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
+        return _numpy_order_square_sum(achieved_goal - desired_goal).to(torch.float64)
+
     def reward_fn(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
-        d = distance_fn(achieved_goal, desired_goal)
-        return -(d > threshold).to(torch.float32)
+        return -(_square(achieved_goal, desired_goal) > hi).to(torch.float32)
 
     def success_fn(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
-        return distance_fn(achieved_goal, desired_goal) < threshold
+        return _square(achieved_goal, desired_goal) < lo
 
     return reward_fn, success_fn, distance_fn
 
