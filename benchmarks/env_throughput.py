@@ -47,33 +47,52 @@ MODES = ("raw", "torchrl x1", "serial x2", "parallel x2")
 
 
 def raw_factory(task) -> Callable | None:
-    """The zero-argument raw-env factory of a task, or None."""
+    """The zero-argument raw-env factory of a task (any backend's RAW_FACTORIES), or None."""
     factory = getattr(task, "raw_env", None)
     if factory is not None:
         return factory
-    from torchrl_gofar.envs import gym_robotics
+    from torchrl_gofar.envs import dclaw, dm_control_tasks, gym_robotics, ogbench_tasks
 
-    return gym_robotics.RAW_FACTORIES.get(task.name)
+    for module in (gym_robotics, dclaw, dm_control_tasks, ogbench_tasks):
+        factory = getattr(module, "RAW_FACTORIES", {}).get(task.name)
+        if factory is not None:
+            return factory
+    return None
 
 
 class RawRunner:
-    """Steps a raw gymnasium env with random actions."""
+    """Steps a raw simulator env with random actions (gymnasium or dm_env API)."""
 
     def __init__(self, factory: Callable, seed: int = 0) -> None:
+        import numpy as np
+
         self.env = factory()
-        self.env.action_space.seed(seed)
-        self.env.reset(seed=seed)
+        self.dm_env = hasattr(self.env, "action_spec")  # dm_control: TimeStep API
+        if self.dm_env:
+            spec = self.env.action_spec()
+            rng = np.random.default_rng(seed)
+            self.sample = lambda: rng.uniform(spec.minimum, spec.maximum).astype(spec.dtype)
+            self.env.reset()
+        else:
+            self.env.action_space.seed(seed)
+            self.sample = self.env.action_space.sample
+            self.env.reset(seed=seed)
 
     def run(self, steps: int) -> None:
-        env = self.env
-        sample = env.action_space.sample
+        env, sample = self.env, self.sample
         for _ in range(steps):
+            if self.dm_env:
+                if env.step(sample()).last():
+                    env.reset()
+                continue
             _, _, terminated, truncated, _ = env.step(sample())
             if terminated or truncated:
                 env.reset()
 
     def close(self) -> None:
-        self.env.close()
+        close = getattr(self.env, "close", None)
+        if close is not None:
+            close()
 
 
 class TorchRLRunner:
