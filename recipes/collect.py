@@ -40,8 +40,18 @@ def _parse_mixture(items: list[str]) -> list[tuple[str, float]]:
 def main(argv: list[str] | None = None) -> EpisodicDataset:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", required=True, help=f"one of {', '.join(available_tasks())}")
-    parser.add_argument("--policy", default="random", choices=["random", "expert"])
-    parser.add_argument("--mixture", nargs="+", default=None, help="e.g. expert=0.1 random=0.9")
+    parser.add_argument(
+        "--policy",
+        default="random",
+        help="random, expert (the task's scripted expert) or a checkpoint of "
+        "recipes/train_her_expert.py (a .pt path)",
+    )
+    parser.add_argument(
+        "--mixture",
+        nargs="+",
+        default=None,
+        help="e.g. expert=0.1 random=0.9 (expert = --policy when it is a checkpoint)",
+    )
     size = parser.add_mutually_exclusive_group(required=True)
     size.add_argument("--transitions", type=int)
     size.add_argument("--episodes", type=int)
@@ -52,6 +62,13 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
     task = get_task(args.task)  # clear error listing the tasks
+    policy = args.policy
+    if policy not in ("random", "expert"):
+        if not Path(policy).is_file():
+            sys.exit(f"--policy must be random, expert or an existing checkpoint, got {policy!r}")
+        from torchrl_gofar.online_her import HERPolicyFactory
+
+        policy = HERPolicyFactory(policy)
     episodes = args.episodes or -(-args.transitions // task.max_steps)
     common = dict(
         seed=args.seed,
@@ -62,7 +79,7 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
     if args.out.exists() and not args.overwrite:
         sys.exit(f"{args.out} exists: pass --overwrite to replace it")
     if not args.mixture:
-        ds = collect(task.name, args.policy, num_episodes=episodes, path=args.out, **common)
+        ds = collect(task.name, policy, num_episodes=episodes, path=args.out, **common)
     else:
         parts = []
         for i, (name, frac) in enumerate(_parse_mixture(args.mixture)):
@@ -70,7 +87,7 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
             part_dir = args.out.parent / f".{args.out.name}.{name}"
             part = collect(
                 task.name,
-                name,
+                policy if (name == "expert" and not isinstance(policy, str)) else name,
                 num_episodes=n,
                 work_dir=part_dir,
                 description=f"{name} ({frac:.0%} of the mixture)",

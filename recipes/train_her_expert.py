@@ -1,0 +1,126 @@
+"""Train a DDPG+HER expert online and report its success (see docs/online_her.md).
+
+    # FetchSlide / HandReach have no scripted expert: train one
+    python recipes/train_her_expert.py --task FetchSlide --minutes 60 --out experts/FetchSlide.pt
+
+    # or a fixed budget of env steps (5000 steps = one HER "epoch" of 50 cycles)
+    python recipes/train_her_expert.py --task FetchReach --steps 5000 --out experts/FetchReach.pt
+
+The checkpoint (``--out``) is rewritten at every evaluation and at the end; the
+one with the best evaluation success so far is kept next to it as
+``<stem>.best.pt``. At the end both are evaluated on ``--final-episodes``
+fresh episodes (deterministic actor, seeds disjoint from the periodic
+evaluations) and the results are printed (one JSON line each as well).
+Load an expert with ``torchrl_gofar.online_her.load_her_policy(path)`` or
+collect data with it via ``HERPolicyFactory(path)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_gofar.envs import available_tasks, get_task
+from torchrl_gofar.evaluation import evaluate
+from torchrl_gofar.online_her import load_her_checkpoint, load_her_policy, train_ddpg_her
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, help=f"one of {', '.join(available_tasks())}")
+    parser.add_argument("--out", required=True, type=Path, help="checkpoint path (.pt)")
+    parser.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=int, default=None, help="env steps")
+    budget.add_argument("--epochs", type=int, default=None, help="epochs of 50 cycles")
+    parser.add_argument("--num-envs", type=int, default=2)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--updates-per-cycle", type=int, default=40)
+    parser.add_argument("--buffer-size", type=int, default=1_000_000)
+    parser.add_argument("--relabel-ratio", type=float, default=0.8)
+    parser.add_argument("--gamma", type=float, default=0.98)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--tau", type=float, default=0.05, help="1 - polyak")
+    parser.add_argument("--noise", type=float, default=0.2)
+    parser.add_argument("--random-eps", type=float, default=0.3)
+    parser.add_argument("--action-l2", type=float, default=1.0)
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256])
+    parser.add_argument("--eval-every", type=int, default=5000, help="env steps")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--final-episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    task = get_task(args.task)  # clear error listing the tasks
+    if args.minutes is None and args.steps is None and args.epochs is None:
+        parser.error("give --minutes, --steps or --epochs")
+    torch.set_num_threads(args.threads)
+
+    start = time.perf_counter()
+    _, history = train_ddpg_her(
+        task.name,
+        total_steps=args.steps,
+        epochs=args.epochs,
+        max_minutes=args.minutes,
+        num_envs=args.num_envs,
+        batch_size=args.batch_size,
+        updates_per_cycle=args.updates_per_cycle,
+        buffer_size=args.buffer_size,
+        relabel_ratio=args.relabel_ratio,
+        gamma=args.gamma,
+        lr=args.lr,
+        tau=args.tau,
+        noise=args.noise,
+        random_eps=args.random_eps,
+        action_l2=args.action_l2,
+        hidden=tuple(args.hidden),
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        seed=args.seed,
+        checkpoint_path=args.out,
+        progress=not args.no_progress,
+    )
+    train_s = time.perf_counter() - start
+    print(
+        f"trained {task.name}: {history['env_steps'][-1]} env steps, "
+        f"{history['updates'][-1]} updates in {train_s / 60:.1f} min"
+    )
+    for step, success in zip(history["env_steps"], history["success_rate"], strict=True):
+        print(f"  eval at {step:>8d} steps: success {success:.2f}")
+
+    results = {}
+    best = args.out.with_name(f"{args.out.stem}.best{args.out.suffix}")
+    final_seed = args.seed + 2_000_003  # disjoint from the periodic evaluations' seeds
+    for name, path in (("final", args.out), ("best", best)):
+        if not path.exists():
+            continue
+        res = evaluate(
+            load_her_policy(path), task.name, episodes=args.final_episodes, seed=final_seed
+        )
+        summary = res.summary()
+        results[name] = summary
+        print(
+            f"{name} checkpoint {path} (at {load_her_checkpoint(path)['extra']['env_steps']} steps): {res}"
+        )
+        saved = load_her_checkpoint(path)["extra"]  # when this checkpoint was taken
+        record = {
+            "task": task.name,
+            "checkpoint": str(path),
+            "env_steps": saved["env_steps"],
+            "updates": saved["updates"],
+            "train_minutes": round(train_s / 60, 2),
+            "episodes": args.final_episodes,
+            "seed": final_seed,
+            **{k: round(v, 4) for k, v in summary.items() if k != "episodes"},
+        }
+        print(json.dumps(record))
+    return results
+
+
+if __name__ == "__main__":
+    main()
