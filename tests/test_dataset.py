@@ -11,6 +11,7 @@ import pytest
 import torch
 from tensordict import MemoryMappedTensor, TensorDict
 from torchrl.envs.transforms import Transform
+from toy_tasks import _reward, _success, toy_task
 
 import torchrl_gofar.data.dataset as dataset_module
 from torchrl_gofar.data import (
@@ -23,38 +24,13 @@ from torchrl_gofar.data import (
     mix_datasets,
 )
 from torchrl_gofar.envs import registry
-from torchrl_gofar.envs.registry import GoalTask, register_task
+from torchrl_gofar.envs.registry import register_task
 
 OBS, GOAL, ACT, T = 4, 2, 3, 6
 
 
-def _reward(ag, g):
-    return -(torch.linalg.norm(ag - g, dim=-1) > 0.5).to(torch.float32)
-
-
-def _success(ag, g):
-    return torch.linalg.norm(ag - g, dim=-1) <= 0.5
-
-
-def _distance(ag, g):
-    return torch.linalg.norm(ag - g, dim=-1)
-
-
 def _make_task(name, obs=OBS, goal=GOAL, act=ACT, steps=T):
-    def make(**kwargs):
-        raise NotImplementedError("a test task has no simulator")
-
-    return GoalTask(
-        name=name,
-        make=make,
-        obs_dim=obs,
-        goal_dim=goal,
-        action_dim=act,
-        max_steps=steps,
-        reward_fn=_reward,
-        success_fn=_success,
-        distance_fn=_distance,
-    )
+    return toy_task(name, obs, goal, act, steps)
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from toy_tasks import _reward, toy_task
 
 from torchrl_gofar.data import (
     DatasetError,
@@ -22,38 +23,13 @@ from torchrl_gofar.data import (
     save_gofar_pickle,
 )
 from torchrl_gofar.envs import registry
-from torchrl_gofar.envs.registry import GoalTask, register_task
+from torchrl_gofar.envs.registry import register_task
 
 OBS, GOAL, ACT, T = 5, 3, 2, 4
 
 
-def _reward(ag, g):
-    return -(torch.linalg.norm(ag - g, dim=-1) > 0.5).to(torch.float32)
-
-
-def _success(ag, g):
-    return torch.linalg.norm(ag - g, dim=-1) <= 0.5
-
-
-def _distance(ag, g):
-    return torch.linalg.norm(ag - g, dim=-1)
-
-
 def _task(name, obs=OBS, goal=GOAL, act=ACT, steps=T):
-    def make(**kwargs):
-        raise NotImplementedError("a test task has no simulator")
-
-    return GoalTask(
-        name=name,
-        make=make,
-        obs_dim=obs,
-        goal_dim=goal,
-        action_dim=act,
-        max_steps=steps,
-        reward_fn=_reward,
-        success_fn=_success,
-        distance_fn=_distance,
-    )
+    return toy_task(name, obs, goal, act, steps)
 
 
 @pytest.fixture

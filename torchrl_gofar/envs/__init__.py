@@ -14,6 +14,7 @@ from torchrl_gofar.envs.registry import (
     get_task,
     make_env,
     register_task,
+    unregister_task,
 )
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "make_env",
     "register_task",
     "threshold_goal_fns",
+    "unregister_task",
 ]

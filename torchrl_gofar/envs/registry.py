@@ -31,6 +31,7 @@ __all__ = [
     "get_task",
     "make_env",
     "register_task",
+    "unregister_task",
 ]
 
 GoalFn = Callable[[Tensor, Tensor], Tensor]
@@ -85,6 +86,11 @@ def register_task(task: GoalTask, *, overwrite: bool = False) -> GoalTask:
         raise ValueError(f"A task named {task.name!r} is already registered.")
     _TASKS[task.name] = task
     return task
+
+
+def unregister_task(name: str) -> GoalTask | None:
+    """Remove a task from the registry (e.g. a test's toy task); returns it, or None."""
+    return _TASKS.pop(name, None)
 
 
 def available_tasks() -> list[str]:
