@@ -11,6 +11,10 @@ MODULES = [
     "torchrl_gofar.divergences",
     "torchrl_gofar.objectives.gofar",
     "torchrl_gofar.objectives.discriminator",
+    "torchrl_gofar.objectives.actionable_model",
+    "torchrl_gofar.objectives.ddpg_her",
+    "torchrl_gofar.objectives.offline_torchrl",
+    "torchrl_gofar.data.relabel",
 ]
 
 

@@ -44,16 +44,21 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
-from torchrl.modules import MLP
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import default_value_kwargs
 from torchrl.objectives.value import TD0Estimator
 
 from torchrl_gofar.data.relabel import HindsightRelabel
 from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
+from torchrl_gofar.networks import (
+    GoalConditionedActor,
+    GoalConditionedCritic,
+    GoalNormalizer,
+    make_goal_actor_critic,
+)
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -83,153 +88,8 @@ ACTION_KEY = "action"
 VALUE_KEY = "state_action_value"
 
 
-# --------------------------------------------------------------------------- normaliser
-
-
-class GoalNormalizer(TensorDictModuleBase):
-    """Running mean / std normalisation of ``observation`` and ``desired_goal``.
-
-    Writes ``observation_norm`` and ``desired_goal_norm``::
-
-        clamp((clamp(x, -clip_obs, clip_obs) - mean) / std, -clip_range, clip_range)
-
-    with ``std = sqrt(max(eps^2, E[x^2] - mean^2))``, the statistics of every
-    sample passed to :meth:`update` (float64 sums). Defaults (``clip_range=5``,
-    ``clip_obs=200``, ``eps=0.01``) follow the public HER / GoFAR code. The
-    statistics are buffers, saved in ``state_dict()``.
-
-    It has no parameters and sits *outside* the actor and critic given to
-    :class:`HERDDPGLoss`: apply it to a batch and to ``batch["next"]`` before
-    the loss, so that the online and target networks see the same statistics.
-    """
-
-    def __init__(
-        self,
-        obs_dim: int,
-        goal_dim: int,
-        *,
-        clip_range: float = 5.0,
-        clip_obs: float = 200.0,
-        eps: float = 0.01,
-        observation_key: str = "observation",
-        goal_key: str = "desired_goal",
-        out_keys: Sequence[str] = (OBS_NORM_KEY, GOAL_NORM_KEY),
-    ) -> None:
-        super().__init__()
-        self.in_keys = [observation_key, goal_key]
-        self.out_keys = list(out_keys)
-        self.clip_range = float(clip_range)
-        self.clip_obs = float(clip_obs)
-        self.eps = float(eps)
-        for name, dim in (("obs", obs_dim), ("goal", goal_dim)):
-            self.register_buffer(f"{name}_sum", torch.zeros(dim, dtype=torch.float64))
-            self.register_buffer(f"{name}_sumsq", torch.zeros(dim, dtype=torch.float64))
-            self.register_buffer(f"{name}_count", torch.zeros((), dtype=torch.float64))
-            self.register_buffer(f"{name}_mean", torch.zeros(dim))
-            self.register_buffer(f"{name}_std", torch.ones(dim))
-
-    @torch.no_grad()
-    def update(self, observation: Tensor, goal: Tensor) -> None:
-        """Add samples (``[..., dim]``) to the statistics and refresh mean / std."""
-        for name, x in (("obs", observation), ("goal", goal)):
-            x = x.detach().reshape(-1, x.shape[-1]).to(torch.float64)
-            x = x.clamp(-self.clip_obs, self.clip_obs)
-            total = getattr(self, f"{name}_sum").add_(x.sum(0))
-            total_sq = getattr(self, f"{name}_sumsq").add_(x.pow(2).sum(0))
-            count = getattr(self, f"{name}_count").add_(x.shape[0])
-            mean = total / count.clamp_min(1)
-            var = (total_sq / count.clamp_min(1) - mean.pow(2)).clamp_min(self.eps**2)
-            getattr(self, f"{name}_mean").copy_(mean)
-            getattr(self, f"{name}_std").copy_(var.sqrt())
-
-    def normalize(self, x: Tensor, which: str) -> Tensor:
-        mean = getattr(self, f"{which}_mean")
-        std = getattr(self, f"{which}_std")
-        x = x.clamp(-self.clip_obs, self.clip_obs)
-        return ((x - mean) / std).clamp(-self.clip_range, self.clip_range)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs_key, goal_key = self.in_keys
-        tensordict.set(self.out_keys[0], self.normalize(tensordict.get(obs_key), "obs"))
-        tensordict.set(self.out_keys[1], self.normalize(tensordict.get(goal_key), "goal"))
-        return tensordict
-
-
-# --------------------------------------------------------------------------- networks
-
-
-class GoalConditionedActor(nn.Module):
-    """Deterministic actor ``max_action * tanh(MLP([obs, goal]))`` (3x256 ReLU by default)."""
-
-    def __init__(
-        self,
-        obs_dim: int,
-        goal_dim: int,
-        action_dim: int,
-        *,
-        hidden: Sequence[int] = (256, 256, 256),
-        max_action: float = 1.0,
-    ) -> None:
-        super().__init__()
-        self.max_action = float(max_action)
-        self.mlp = MLP(
-            in_features=obs_dim + goal_dim,
-            out_features=action_dim,
-            num_cells=list(hidden),
-            activation_class=nn.ReLU,
-        )
-
-    def forward(self, observation: Tensor, goal: Tensor) -> Tensor:
-        return self.max_action * torch.tanh(self.mlp(observation, goal))
-
-
-class GoalConditionedCritic(nn.Module):
-    """``Q(s, g, a) = MLP([obs, goal, a / max_action])`` (3x256 ReLU by default)."""
-
-    def __init__(
-        self,
-        obs_dim: int,
-        goal_dim: int,
-        action_dim: int,
-        *,
-        hidden: Sequence[int] = (256, 256, 256),
-        max_action: float = 1.0,
-    ) -> None:
-        super().__init__()
-        self.max_action = float(max_action)
-        self.mlp = MLP(
-            in_features=obs_dim + goal_dim + action_dim,
-            out_features=1,
-            num_cells=list(hidden),
-            activation_class=nn.ReLU,
-        )
-
-    def forward(self, observation: Tensor, goal: Tensor, action: Tensor) -> Tensor:
-        return self.mlp(observation, goal, action / self.max_action)
-
-
-def make_goal_actor_critic(
-    obs_dim: int,
-    goal_dim: int,
-    action_dim: int,
-    *,
-    hidden: Sequence[int] = (256, 256, 256),
-    max_action: float = 1.0,
-) -> tuple[TensorDictModule, TensorDictModule]:
-    """The actor (``observation_norm, desired_goal_norm -> action``) and critic
-    (``observation_norm, desired_goal_norm, action -> state_action_value``)
-    TensorDict modules, reading the keys :class:`GoalNormalizer` writes."""
-    actor = TensorDictModule(
-        GoalConditionedActor(obs_dim, goal_dim, action_dim, hidden=hidden, max_action=max_action),
-        in_keys=[OBS_NORM_KEY, GOAL_NORM_KEY],
-        out_keys=[ACTION_KEY],
-    )
-    critic = TensorDictModule(
-        GoalConditionedCritic(obs_dim, goal_dim, action_dim, hidden=hidden, max_action=max_action),
-        in_keys=[OBS_NORM_KEY, GOAL_NORM_KEY, ACTION_KEY],
-        out_keys=[VALUE_KEY],
-    )
-    return actor, critic
+# Normaliser and networks live in the shared factory (torchrl_gofar.networks);
+# they are re-exported here for backward compatibility.
 
 
 class HERExploration(TensorDictModuleBase):

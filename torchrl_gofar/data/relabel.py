@@ -123,7 +123,7 @@ class HindsightRelabel(Transform):
         ...     episode_length=torch.tensor([3, 2]),
         ...     initial_observation=torch.zeros(2, 4),
         ...     initial_achieved_goal=torch.zeros(2, 1),
-        ...     reward_fn=lambda ag, g: -((ag - g).norm(dim=-1) > 0.5).float(),
+        ...     reward_fn=lambda ag, g: 0.0 - ((ag - g).norm(dim=-1) > 0.5).float(),
         ...     success_fn=lambda ag, g: (ag - g).norm(dim=-1) < 0.5,
         ...     strategy="final",
         ... )

@@ -1,0 +1,116 @@
+"""Offline DDPG + HER: TorchRL's ``DDPGLoss`` with a clamped TD(0) target.
+
+The GoFAR paper's DDPG baseline (appendix G.1, eqs. 57-58) is goal-conditioned
+DDPG trained on the offline dataset with hindsight relabeling. Nothing is
+re-implemented here: :func:`make_ddpg_her_loss` configures
+:class:`~torchrl_gofar.online_her.HERDDPGLoss` (a
+:class:`~torchrl.objectives.DDPGLoss` whose TD(0) target is clamped by
+:class:`~torchrl_gofar.online_her.ClampedTD0Estimator`). Relabeling is not the
+loss's business: the HER ratio (0.5 for the paper's DDPG column) is set on the
+:class:`~torchrl_gofar.data.HindsightRelabel` transform of the replay buffer.
+See ``docs/baselines/ddpg_her.md``.
+"""
+
+from __future__ import annotations
+
+from tensordict.nn import TensorDictModule
+
+from torchrl_gofar.online_her import HERDDPGLoss
+
+__all__ = ["DDPG_HER_RELABEL_RATIO", "make_ddpg_her_loss"]
+
+#: the relabel ratio of the paper's DDPG baseline (tables 4-6, "(0.5)" on most
+#: tasks; 0.2 on FetchReach and D'ClawTurn); set it on the relabel transform.
+DDPG_HER_RELABEL_RATIO = 0.5
+
+
+def make_ddpg_her_loss(
+    actor: TensorDictModule,
+    qvalue: TensorDictModule,
+    *,
+    gamma: float = 0.98,
+    target_clamp: tuple[float | None, float | None] | str | None = "auto",
+    action_l2: float = 1.0,
+    max_action: float = 1.0,
+    delay_actor: bool = True,
+    delay_value: bool = True,
+    loss_function: str = "l2",
+) -> HERDDPGLoss:
+    r"""Goal-conditioned DDPG for offline data (the GoFAR paper's DDPG baseline).
+
+    Returns a :class:`~torchrl_gofar.online_her.HERDDPGLoss`, i.e. TorchRL's
+    :class:`~torchrl.objectives.DDPGLoss` with
+
+    * ``loss_value`` :math:`= \mathbb{E}[(Q(s, a, g) - [r + \gamma \bar Q(s', \bar\pi(s', g), g)])^2]`,
+      the target clamped to ``target_clamp``;
+    * ``loss_actor`` :math:`= -\mathbb{E}[Q(s, \pi(s, g), g)]`;
+    * ``loss_action_l2`` :math:`=` ``action_l2`` :math:`\cdot \mathbb{E}[(\pi(s, g)/\text{max\_action})^2]`
+      (the HER code's action penalty; ``action_l2=0`` drops it).
+
+    Goal-conditioned networks simply read the goal too (e.g.
+    ``in_keys=["observation", "desired_goal", "action"]``). The relabel
+    transform supplies the goals and rewards: use
+    ``HindsightRelabel(..., strategy="future", relabel_ratio=DDPG_HER_RELABEL_RATIO)``.
+
+    Args:
+        actor (TensorDictModule): deterministic goal-conditioned actor writing ``"action"``.
+        qvalue (TensorDictModule): ``Q(s, a, g)`` writing ``"state_action_value"``.
+
+    Keyword Args:
+        gamma (float): discount. Defaults to 0.98 (table 3).
+        target_clamp: ``"auto"`` (default): :math:`[-1/(1-\gamma), 0]`, the range
+            of returns of {-1, 0} rewards (the public code); ``(low, high)``;
+            or ``None`` for no clamp.
+        action_l2 (float): action penalty coefficient. Defaults to 1.0 (HER code).
+        max_action (float): action scale for the penalty. Defaults to 1.0.
+        delay_actor, delay_value (bool): target networks (update them with
+            :class:`~torchrl.objectives.SoftUpdate`). Default to ``True``.
+        loss_function (str): TD loss. Defaults to ``"l2"``.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl_gofar.objectives import make_ddpg_her_loss
+        >>> class Cat(nn.Module):
+        ...     def __init__(self, n_in, n_out):
+        ...         super().__init__()
+        ...         self.lin = nn.Linear(n_in, n_out)
+        ...     def forward(self, *x):
+        ...         return self.lin(torch.cat(x, -1))
+        >>> actor = TensorDictModule(Cat(5, 2), ["observation", "desired_goal"], ["action"])
+        >>> qvalue = TensorDictModule(
+        ...     Cat(7, 1), ["observation", "desired_goal", "action"], ["state_action_value"])
+        >>> loss = make_ddpg_her_loss(actor, qvalue, gamma=0.98)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(4, 3), "desired_goal": torch.randn(4, 2),
+        ...     "action": torch.rand(4, 2) * 2 - 1,
+        ...     "next": {"observation": torch.randn(4, 3), "desired_goal": torch.randn(4, 2),
+        ...              "reward": -torch.ones(4, 1),
+        ...              "done": torch.zeros(4, 1, dtype=torch.bool),
+        ...              "terminated": torch.zeros(4, 1, dtype=torch.bool)},
+        ... }, [4])
+        >>> out = loss(data)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_action_l2', 'loss_actor', 'loss_value']
+    """
+    if isinstance(target_clamp, str):
+        if target_clamp != "auto":
+            raise ValueError(
+                f"target_clamp must be 'auto', None or (low, high), got {target_clamp!r}."
+            )
+        if not 0.0 <= gamma < 1.0:
+            raise ValueError(f"target_clamp='auto' needs 0 <= gamma < 1, got {gamma}.")
+        target_clamp = (-1.0 / (1.0 - gamma), 0.0)
+    return HERDDPGLoss(
+        actor,
+        qvalue,
+        gamma=gamma,
+        target_clamp=target_clamp,
+        action_l2=action_l2,
+        max_action=max_action,
+        delay_actor=delay_actor,
+        delay_value=delay_value,
+        loss_function=loss_function,
+    )

@@ -1,0 +1,413 @@
+"""WGCSL: weighted goal-conditioned supervised learning (Yang et al., 2022) as a TorchRL loss.
+
+A goal-conditioned critic trained by TD (as in DDPG) supplies an advantage,
+and the policy regresses onto the data action with the weight (appendix G.1,
+eq. 61)::
+
+    w = gamma^(i - t) * clamp(exp(A(s_t, a_t, g)), 0, max_weight)
+
+where ``i - t`` is the number of steps from the transition to the state whose
+achieved goal became ``g`` (``goal_offset`` from
+:class:`~torchrl_gofar.data.HindsightRelabel`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
+from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_gofar.objectives.gcsl import (
+    _check_keys,
+    _is_probabilistic,
+    _per_sample_actor_loss,
+    _resolve_actor_loss,
+)
+
+__all__ = ["WGCSLLoss"]
+
+_ADVANTAGES = ("policy", "data")
+
+
+class WGCSLLoss(LossModule):
+    r"""Weighted goal-conditioned supervised learning (WGCSL; Yang et al., ICLR 2022).
+
+    Presented in "Rethinking Goal-conditioned Supervised Learning and Its
+    Connection to Offline RL", https://arxiv.org/abs/2202.04478; used as a
+    baseline in GoFAR (appendix G.1).
+
+    With the clamped TD target
+    :math:`y = \mathrm{clip}(r + \gamma (1 - \text{terminated})\,
+    \bar Q(s', \bar\pi(s'); g),\ \text{low},\ \text{high})`
+    (target actor :math:`\bar\pi` and target critic :math:`\bar Q`):
+
+    * ``loss_qvalue`` :math:`= \mathbb{E}[(Q(s, a; g) - y)^2]` on the data action;
+    * ``loss_actor`` :math:`= \mathbb{E}[w\, \ell(\pi, a)]` with the detached
+      weight :math:`w = \gamma^{\text{offset}} \min(e^{A}, w_{\max})`, and
+      :math:`\ell` the squared error (deterministic actor, public code) or the
+      negative log-likelihood (probabilistic actor, eq. 61).
+
+    The advantage is ``"policy"`` (default): :math:`A = y - Q(s, \pi(s); g)`,
+    the public code's corrected form (the GoFAR paper's WGCSL numbers predate
+    that fix), or ``"data"``: :math:`A = y - Q(s, a; g)`, the form written in
+    the paper (G.1).
+
+    Args:
+        actor_network (TensorDictModule or ProbabilisticTensorDictSequential):
+            the goal-conditioned policy (e.g. :func:`torchrl_gofar.networks.make_actor`).
+            A probabilistic actor acts by its deterministic mode inside the
+            critic's target and the advantage.
+        qvalue_network (TensorDictModule): ``Q(s, a; g)`` reading e.g.
+            ``["observation", "desired_goal", "action"]`` and writing
+            ``"state_action_value"`` (e.g. :func:`torchrl_gofar.networks.make_qvalue`).
+
+    Keyword Args:
+        advantage (str): ``"policy"`` (default) or ``"data"``, see above.
+        max_weight (float, optional): the upper bound of ``exp(A)``.
+            Defaults to 10.0 (public code). ``None``: no bound.
+        use_offset_weight (bool): multiply by ``gamma ** goal_offset``
+            (default ``True``). Transitions with ``goal_offset < 0`` (kept or
+            random goals, whose distance in steps is unknown) get offset
+            weight 1.
+        delay_qvalue (bool): use a target critic for :math:`\bar Q`
+            (default ``True``; update with :class:`~torchrl.objectives.SoftUpdate`).
+        delay_actor (bool): use a target actor for :math:`\bar\pi`
+            (default ``True``, as the public DDPG-based code).
+        target_bounds (tuple, "auto" or None): clamp of the TD target.
+            ``"auto"`` (default): ``(-1/(1-gamma), 0)``, the return range for
+            rewards in ``{-1, 0}`` (public code), computed from the value
+            estimator's gamma. ``None``: no clamp.
+        actor_loss (str): ``"auto"`` (``"nll"`` for a probabilistic actor,
+            ``"mse"`` otherwise), ``"mse"`` or ``"nll"``.
+        loss_function (str): the critic's distance, ``"l2"`` (default),
+            ``"l1"`` or ``"smooth_l1"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from torchrl_gofar.networks import make_actor, make_qvalue
+        >>> from torchrl_gofar.objectives import WGCSLLoss
+        >>> obs_dim, goal_dim, act_dim, batch = 5, 3, 2, 8
+        >>> actor = make_actor(obs_dim, goal_dim, act_dim, hidden=(32, 32))
+        >>> qvalue = make_qvalue(obs_dim, goal_dim, act_dim, hidden=(32, 32))
+        >>> loss = WGCSLLoss(actor, qvalue)
+        >>> _ = loss.make_value_estimator(gamma=0.98)
+        >>> updater = SoftUpdate(loss, tau=0.05)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(batch, obs_dim),
+        ...     "desired_goal": torch.randn(batch, goal_dim),
+        ...     "action": torch.rand(batch, act_dim) * 2 - 1,
+        ...     "goal_offset": torch.randint(-1, 5, (batch,)),
+        ...     "next": {
+        ...         "observation": torch.randn(batch, obs_dim),
+        ...         "desired_goal": torch.randn(batch, goal_dim),
+        ...         "reward": -torch.randint(0, 2, (batch, 1)).float(),
+        ...         "done": torch.zeros(batch, 1, dtype=torch.bool),
+        ...         "terminated": torch.zeros(batch, 1, dtype=torch.bool),
+        ...     },
+        ... }, [batch])
+        >>> out = loss(data)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_qvalue']
+        >>> (out["loss_qvalue"] + out["loss_actor"]).backward()
+        >>> updater.step()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            action (NestedKey): the data action (read by the critic, written
+                by the actor). Defaults to ``"action"``.
+            value (NestedKey): where the critic writes ``Q``.
+                Defaults to ``"state_action_value"``.
+            reward (NestedKey): the reward, read under ``"next"``.
+                Defaults to ``"reward"``.
+            done (NestedKey): the done flag, read under ``"next"``.
+                Defaults to ``"done"``.
+            terminated (NestedKey): the termination flag, read under
+                ``"next"``; masks ``Q(s')``. Defaults to ``"terminated"``.
+            goal_offset (NestedKey): steps from the transition to its goal
+                (int, ``[*batch]``; ``< 0`` for kept goals). Defaults to
+                ``"goal_offset"``.
+        """
+
+        action: NestedKey = "action"
+        value: NestedKey = "state_action_value"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        goal_offset: NestedKey = "goal_offset"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    #: the paper's and the public code's discount (table 3).
+    DEFAULT_GAMMA = 0.98
+
+    out_keys = [
+        "loss_qvalue",
+        "loss_actor",
+        "weight_mean",
+        "advantage_mean",
+        "qvalue_mean",
+        "target_mean",
+    ]
+
+    actor_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams | None
+    qvalue_network: TensorDictModule
+    qvalue_network_params: TensorDictParams
+    target_qvalue_network_params: TensorDictParams | None
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        qvalue_network: TensorDictModule,
+        *,
+        advantage: str = "policy",
+        max_weight: float | None = 10.0,
+        use_offset_weight: bool = True,
+        delay_qvalue: bool = True,
+        delay_actor: bool = True,
+        target_bounds: tuple[float, float] | str | None = "auto",
+        actor_loss: str = "auto",
+        loss_function: str = "l2",
+    ) -> None:
+        self._in_keys = None
+        super().__init__()
+        if advantage not in _ADVANTAGES:
+            raise ValueError(f"advantage must be one of {_ADVANTAGES}, got {advantage!r}.")
+        if max_weight is not None and not max_weight > 0:
+            raise ValueError(f"max_weight must be positive or None, got {max_weight}.")
+        if not (target_bounds is None or target_bounds == "auto" or len(target_bounds) == 2):
+            raise ValueError(
+                f"target_bounds must be 'auto', None or (low, high), got {target_bounds}."
+            )
+        self.advantage_type = advantage
+        self.max_weight = max_weight
+        self.use_offset_weight = bool(use_offset_weight)
+        self.delay_qvalue = bool(delay_qvalue)
+        self.delay_actor = bool(delay_actor)
+        self.target_bounds = target_bounds
+        self.loss_function = loss_function
+        self.probabilistic_actor = _is_probabilistic(actor_network)
+        self.actor_loss_type = _resolve_actor_loss(actor_network, actor_loss, "WGCSLLoss")
+        self.convert_to_functional(
+            actor_network, "actor_network", create_target_params=self.delay_actor
+        )
+        self.convert_to_functional(
+            qvalue_network,
+            "qvalue_network",
+            create_target_params=self.delay_qvalue,
+            compare_against=list(actor_network.parameters()),
+        )
+
+    # -- keys -----------------------------------------------------------------
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                value=self.tensor_keys.value,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    @property
+    def _optional_keys(self) -> tuple:
+        # terminated falls back to done, as in TorchRL's TD estimators
+        keys = [("next", *_as_tuple(self.tensor_keys.terminated))]
+        if not self.use_offset_weight:
+            keys.append(_flat(self.tensor_keys.goal_offset))
+        return tuple(_flat(k) for k in keys)
+
+    def _set_in_keys(self) -> None:
+        action = self.tensor_keys.action
+        keys = [
+            action,
+            ("next", self.tensor_keys.reward),
+            ("next", self.tensor_keys.done),
+            ("next", self.tensor_keys.terminated),
+            *self.actor_network.in_keys,
+            *[_join("next", key) for key in self.actor_network.in_keys],
+            *self.qvalue_network.in_keys,
+            *[_join("next", key) for key in self.qvalue_network.in_keys if key != action],
+        ]
+        if self.use_offset_weight:
+            keys.append(self.tensor_keys.goal_offset)
+        self._in_keys = list(dict.fromkeys(_flat(k) for k in keys))
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values) -> None:
+        self._in_keys = values
+
+    # -- value estimator ---------------------------------------------------------
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        """Build the TD(0) estimator that supplies gamma and the terminated mask.
+
+        ``gamma`` defaults to 0.98 (the paper's table 3) when not given.
+        """
+        if isinstance(value_type, ValueEstimatorBase) or (
+            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
+        ):
+            return LossModule.make_value_estimator(self, value_type, **hyperparams)
+        hyperparams.setdefault("gamma", self.DEFAULT_GAMMA)
+        dispatch_value_estimator(
+            self,
+            self.default_value_estimator if value_type is None else value_type,
+            supported=self.SUPPORTED_VALUE_ESTIMATORS,
+            tensor_keys={
+                "value": self.tensor_keys.value,
+                "reward": self.tensor_keys.reward,
+                "done": self.tensor_keys.done,
+                "terminated": self.tensor_keys.terminated,
+            },
+            **hyperparams,
+        )
+        return self
+
+    def _gamma(self) -> Tensor:
+        # not a ``gamma`` attribute: TorchRL's dispatch_value_estimator reads that one
+        return self.value_estimator.gamma
+
+    def bounds(self) -> tuple[float, float] | None:
+        """The TD-target clamp in use: ``(-1/(1-gamma), 0)`` for ``"auto"``."""
+        if self.target_bounds is None:
+            return None
+        if self.target_bounds == "auto":
+            return (-1.0 / (1.0 - float(self._gamma())), 0.0)
+        low, high = self.target_bounds
+        return (float(low), float(high))
+
+    # -- pieces -------------------------------------------------------------------
+    def _act(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
+        td = tensordict.select(*self.actor_network.in_keys)
+        with params.to_module(self.actor_network, preserve_module_state=False):
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                self.actor_network(td)
+        return td.get(self.tensor_keys.action)
+
+    def _q(self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
+        keys = [k for k in self.qvalue_network.in_keys if k != self.tensor_keys.action]
+        td = tensordict.select(*keys)
+        td.set(self.tensor_keys.action, action)
+        with params.to_module(self.qvalue_network, preserve_module_state=False):
+            self.qvalue_network(td)
+        return td.get(self.tensor_keys.value)
+
+    @torch.no_grad()
+    def td_target(self, tensordict: TensorDictBase) -> Tensor:
+        """``clip(r + gamma (1 - terminated) Q_target(s', pi_target(s')), low, high)``, ``[*batch, 1]``."""
+        next_td = tensordict.get("next")
+        actor_params = (
+            self.target_actor_network_params if self.delay_actor else self.actor_network_params
+        )
+        q_params = (
+            self.target_qvalue_network_params if self.delay_qvalue else self.qvalue_network_params
+        )
+        next_q = self._q(next_td, self._act(next_td, actor_params), q_params)
+        target = self.value_estimator.value_estimate(tensordict, next_value=next_q)
+        bounds = self.bounds()
+        if bounds is not None:
+            target = target.clamp(*bounds)
+        return target
+
+    def qvalue_loss(self, tensordict: TensorDictBase, target: Tensor) -> tuple[Tensor, Tensor]:
+        """``(loss_qvalue, Q(s, a))``: the TD loss on the data action."""
+        action = tensordict.get(self.tensor_keys.action)
+        q = self._q(tensordict, action, self.qvalue_network_params)
+        loss = distance_loss(q, target, loss_function=self.loss_function).mean()
+        return loss, q
+
+    @torch.no_grad()
+    def advantage(self, tensordict: TensorDictBase, target: Tensor, q_data: Tensor) -> Tensor:
+        """``A = y - Q(s, pi(s))`` (``"policy"``) or ``y - Q(s, a)`` (``"data"``), detached."""
+        if self.advantage_type == "data":
+            baseline = q_data
+        else:
+            action = self._act(tensordict, self.actor_network_params)
+            baseline = self._q(tensordict, action, self.qvalue_network_params)
+        return (target - baseline.detach()).squeeze(-1)
+
+    @torch.no_grad()
+    def weights(self, tensordict: TensorDictBase, advantage: Tensor) -> Tensor:
+        """``gamma^offset * min(exp(A), max_weight)`` (offset weight 1 where offset < 0)."""
+        weight = advantage.exp()
+        if self.max_weight is not None:
+            weight = weight.clamp(0.0, self.max_weight)
+        if self.use_offset_weight:
+            offset = tensordict.get(self.tensor_keys.goal_offset).reshape(advantage.shape)
+            offset = offset.clamp_min(0).to(weight.dtype)
+            weight = weight * self._gamma().to(weight.dtype).pow(offset)
+        return weight
+
+    def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> Tensor:
+        """Weighted regression of the actor onto the data action."""
+        per_sample = _per_sample_actor_loss(self, tensordict, self.tensor_keys.action)
+        return (weight.reshape(per_sample.shape) * per_sample).mean()
+
+    # -- forward -------------------------------------------------------------------
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Compute ``loss_qvalue``, ``loss_actor`` and detached diagnostics."""
+        _check_keys(self, tensordict, "WGCSLLoss")
+        target = self.td_target(tensordict)
+        loss_qvalue, q_data = self.qvalue_loss(tensordict, target)
+        advantage = self.advantage(tensordict, target, q_data)
+        weight = self.weights(tensordict, advantage)
+        loss_actor = self.actor_loss(tensordict, weight)
+        out = TensorDict(
+            {
+                "loss_qvalue": loss_qvalue,
+                "loss_actor": loss_actor,
+                "weight_mean": weight.mean(),
+                "advantage_mean": advantage.mean(),
+                "qvalue_mean": q_data.detach().mean(),
+                "target_mean": target.mean(),
+            },
+            batch_size=[],
+        )
+        self._clear_weakrefs(
+            tensordict,
+            out,
+            "actor_network_params",
+            "qvalue_network_params",
+            "target_actor_network_params",
+            "target_qvalue_network_params",
+        )
+        return out
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return key if isinstance(key, tuple) else (key,)
+
+
+def _join(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
+    return (*_as_tuple(prefix), *_as_tuple(key))
+
+
+def _flat(key: NestedKey) -> NestedKey:
+    key = _as_tuple(key)
+    return key[0] if len(key) == 1 else key
