@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--eval-episodes", type=int, default=1000)
     parser.add_argument("--width", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--divergence", default="chi2_paper", help="any registered f-divergence")
     args = parser.parse_args(argv)
     if min(args.episodes, args.updates, args.batch_size, args.eval_episodes) <= 0:
         parser.error("--episodes, --updates, --batch-size and --eval-episodes must be positive")
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
     discriminator = make_goal_discriminator(goal_dim=2)
     disc_loss = GoalDiscriminatorLoss(discriminator, gradient_penalty_coeff=0.01)
     reward = GoalDiscriminatorReward(discriminator)  # R(s_t; g) from the current achieved goal
-    loss = GoFARLoss(actor, value, divergence="chi2", delay_value=True)
+    loss = GoFARLoss(actor, value, divergence=args.divergence, delay_value=True)
     loss.make_value_estimator(gamma=args.gamma)
     target_updater = SoftUpdate(loss, tau=0.05)
     optim = torch.optim.Adam(loss.parameters(), lr=5e-4)

@@ -410,7 +410,7 @@ def test_gofar_variants_are_configurations_of_one_loss():
         gofar_variant("gofar_bogus")
     # fresh copies: editing one does not change the table
     gofar_variant("gofar")["loss"]["divergence"] = "kl"
-    assert gofar_variant("gofar")["loss"]["divergence"] == "chi2"
+    assert gofar_variant("gofar")["loss"]["divergence"] == "chi2_paper"
     actor = make_actor(OBS, GOAL, ACT, hidden=(8,))
     value = TensorDictModule(
         _Linear(OBS + GOAL, 1, 2), ["observation", "desired_goal"], ["state_value"]

@@ -18,6 +18,7 @@ from torchrl_gofar.divergences import get_divergence
 from torchrl_gofar.objectives import GoFARLoss
 
 OBS, GOAL, ACT = 4, 2, 3
+DEFAULT = "chi2_paper"  # GoFARLoss's default divergence
 GAMMA = 0.9
 
 
@@ -148,7 +149,7 @@ def test_terminated_falls_back_to_done():
     del td["next", "terminated"]
     hand = td.clone()
     hand["next", "terminated"] = hand["next", "done"]
-    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, hand, "chi2")
+    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, hand, DEFAULT)
     torch.testing.assert_close(loss(td)["loss_value"], lv)
 
 
@@ -157,7 +158,7 @@ def test_initial_batch_may_hold_several_states_per_transition():
     td = make_batch(16, n_initial=5)
     assert td["initial"].batch_size == (16, 5)
     out = loss(td.clone())
-    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, "chi2")
+    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT)
     torch.testing.assert_close(out["loss_value"], lv)
 
 
@@ -166,7 +167,7 @@ def test_any_batch_shape(shape):
     loss = make_loss()
     td = make_batch(*shape)
     out = loss(td.clone())
-    lv, la, _ = hand_losses(loss.value_network, loss.actor_network, td, "chi2")
+    lv, la, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT)
     torch.testing.assert_close(out["loss_value"], lv)
     torch.testing.assert_close(out["loss_actor"], la)
 
@@ -198,7 +199,7 @@ def test_value_gradient_flows_through_next_state_unless_delayed():
         loss(td.clone())["loss_value"], loss.value_network.module.net.weight
     )
     w = loss.value_network.module.net.weight
-    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, "chi2")
+    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT)
     (g_hand,) = torch.autograd.grad(lv, w)
     torch.testing.assert_close(g_loss, g_hand)
 
@@ -213,7 +214,7 @@ def test_value_gradient_flows_through_next_state_unless_delayed():
     v_next = torch.cat([td["next", "observation"], td["next", "desired_goal"]], -1) @ tw.T + tb
     v0 = linear(loss_d.value_network, td["initial", "observation"], td["initial", "desired_goal"])
     y = td["next", "reward"] + GAMMA * (~td["next", "terminated"]).float() * v_next - v
-    lv_d = (1 - GAMMA) * v0.mean() + get_divergence("chi2").f_star(y).mean()
+    lv_d = (1 - GAMMA) * v0.mean() + get_divergence(DEFAULT).f_star(y).mean()
     (g_hand_d,) = torch.autograd.grad(lv_d, w_d)
     torch.testing.assert_close(g_delayed, g_hand_d)
     assert not torch.allclose(g_delayed, g_hand)
@@ -240,10 +241,10 @@ def test_make_value_estimator_sets_gamma():
     loss = GoFARLoss(make_actor(), make_value())
     td = make_batch(8)
     out_default = loss(td.clone())
-    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, "chi2", gamma=0.98)
+    lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT, gamma=0.98)
     torch.testing.assert_close(out_default["loss_value"], lv)  # paper default 0.98
     loss.make_value_estimator(gamma=0.5)
-    lv5, _, _ = hand_losses(loss.value_network, loss.actor_network, td, "chi2", gamma=0.5)
+    lv5, _, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT, gamma=0.5)
     torch.testing.assert_close(loss(td.clone())["loss_value"], lv5)
     from torchrl.objectives.utils import ValueEstimators
 
@@ -275,7 +276,7 @@ def test_probabilistic_actor_weighted_nll():
     assert loss.actor_loss_type == "nll"
     td = make_batch(16)
     out = loss(td.clone())
-    _, _, w = hand_losses(loss.value_network, make_actor(), td, "chi2")
+    _, _, w = hand_losses(loss.value_network, make_actor(), td, DEFAULT)
     with torch.no_grad():
         params = actor.module[0](td.select("observation", "desired_goal").clone())
     dist = torch.distributions.Normal(params["loc"], params["scale"])

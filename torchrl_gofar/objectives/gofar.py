@@ -60,9 +60,14 @@ class GoFARLoss(LossModule):
     Keyword Args:
         divergence (str or FDivergence): the f-divergence, a registered name
             (see :func:`~torchrl_gofar.divergences.available_divergences`) or an
-            instance. Defaults to ``"chi2"``: the exact conjugate on density
-            ratios ``x >= 0``; ``"chi2_paper"`` gives the unclipped
-            :math:`(y+1)^2/2` loss of the paper and the public code.
+            instance. Defaults to ``"chi2_paper"``: the unclipped
+            :math:`(y+1)^2/2` loss of the paper (eq. 45) and the public code,
+            with policy weights :math:`\max(0, y+1)` (eq. 46). ``"chi2"`` is the
+            exact conjugate on density ratios ``x >= 0``; it is the right dual
+            for tabular problems (see :mod:`torchrl_gofar.tabular`), but its flat
+            region gives no gradient to residuals below -1, and with neural
+            value functions V drifts upwards until nearly every weight is zero
+            (measured on FetchReach: see ``docs/gofar_loss.md``).
         delay_value (bool): if ``True``, ``V(s')`` comes from a target copy of
             the value network (update it with
             :class:`~torchrl.objectives.SoftUpdate`), as the public code does
@@ -113,7 +118,7 @@ class GoFARLoss(LossModule):
         ...     GoalCat(act_dim, tanh=True), ["observation", "desired_goal"], ["action"])
         >>> value = TensorDictModule(
         ...     GoalCat(1), ["observation", "desired_goal"], ["state_value"])
-        >>> loss = GoFARLoss(actor, value, divergence="chi2")
+        >>> loss = GoFARLoss(actor, value, divergence="chi2_paper")
         >>> _ = loss.make_value_estimator(gamma=0.98)
         >>> data = TensorDict({
         ...     "observation": torch.randn(batch, obs_dim),
@@ -195,7 +200,7 @@ class GoFARLoss(LossModule):
         actor_network: TensorDictModule,
         value_network: TensorDictModule,
         *,
-        divergence: str | FDivergence = "chi2",
+        divergence: str | FDivergence = "chi2_paper",
         delay_value: bool = False,
         actor_loss: str = "auto",
         max_weight: float | None = None,

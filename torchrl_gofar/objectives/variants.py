@@ -6,9 +6,9 @@ differ only in the options below:
 ================ =========================== ============== ===================
 variant          reward ``("next","reward")`` goals          ``GoFARLoss`` options
 ================ =========================== ============== ===================
-``gofar``        discriminator logit          kept (ratio 0) ``divergence="chi2"``
-``gofar_her``    discriminator logit          "future", 1.0  ``divergence="chi2"``
-``gofar_binary`` task reward (``{-1, 0}``)    kept (ratio 0) ``divergence="chi2"``
+``gofar``        discriminator logit          kept (ratio 0) ``divergence="chi2_paper"``
+``gofar_her``    discriminator logit          "future", 1.0  ``divergence="chi2_paper"``
+``gofar_binary`` task reward (``{-1, 0}``)    kept (ratio 0) ``divergence="chi2_paper"``
 ``gofar_kl``     discriminator logit          kept (ratio 0) ``divergence="kl"``,
                                                              ``max_weight=10``
 ================ =========================== ============== ===================
@@ -35,17 +35,17 @@ __all__ = ["GOFAR_VARIANTS", "gofar_variant", "make_gofar_variant_loss"]
 #: the configuration of each named variant (see the module docstring)
 GOFAR_VARIANTS: dict[str, dict[str, Any]] = {
     "gofar": {
-        "loss": {"divergence": "chi2", "max_weight": None},
+        "loss": {"divergence": "chi2_paper", "max_weight": None},
         "reward": "discriminator",
         "relabel": {"strategy": "future", "relabel_ratio": 0.0},
     },
     "gofar_her": {
-        "loss": {"divergence": "chi2", "max_weight": None},
+        "loss": {"divergence": "chi2_paper", "max_weight": None},
         "reward": "discriminator",
         "relabel": {"strategy": "future", "relabel_ratio": 1.0},
     },
     "gofar_binary": {
-        "loss": {"divergence": "chi2", "max_weight": None},
+        "loss": {"divergence": "chi2_paper", "max_weight": None},
         "reward": "task",
         "relabel": {"strategy": "future", "relabel_ratio": 0.0},
     },
