@@ -94,3 +94,28 @@ def test_bad_requests(tmp_path):
         collect("FetchReach", num_episodes=1, path=tmp_path / "exists", progress=False)
     with pytest.raises(ValueError, match="Unknown task"):
         collect("FetchRun", num_episodes=1, progress=False)
+
+
+def test_resume_refuses_shards_of_another_collection(tmp_path):
+    work = tmp_path / "shards"
+    collect(
+        "FetchReach",
+        "random",
+        num_episodes=2,
+        shard_episodes=2,
+        num_workers=0,
+        seed=1,
+        work_dir=work,
+        progress=False,
+    )
+    with pytest.raises(ValueError, match="another collection"):
+        collect(
+            "FetchReach",
+            "random",
+            num_episodes=2,
+            shard_episodes=2,
+            num_workers=0,
+            seed=2,
+            work_dir=work,
+            progress=False,
+        )

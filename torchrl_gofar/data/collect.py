@@ -89,6 +89,22 @@ def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episode
     return shard, sum(int(r["actions"].shape[0]) for r in records)
 
 
+def _check_manifest(work: Path, manifest: dict) -> None:
+    """Refuse to resume from shards of a different collection (silently wrong data)."""
+    import json
+
+    path = work / "manifest.json"
+    if path.exists():
+        found = json.loads(path.read_text())
+        if found != manifest:
+            raise ValueError(
+                f"{work} holds shards of another collection ({found}); this one is "
+                f"{manifest}. Remove the directory or pass another work_dir."
+            )
+    else:
+        path.write_text(json.dumps(manifest, sort_keys=True))
+
+
 def collect(
     task: str,
     policy: PolicySpec = "random",
@@ -147,7 +163,17 @@ def collect(
             work_dir = tempfile.mkdtemp(prefix=f"collect_{task}_")
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
-    workers = os.cpu_count() or 1 if num_workers is None else num_workers
+    _check_manifest(
+        work,
+        {
+            "task": task,
+            "policy": policy if isinstance(policy, str) else repr(policy),
+            "seed": seed,
+            "num_episodes": num_episodes,
+            "shard_episodes": shard_episodes,
+        },
+    )
+    workers = (os.cpu_count() or 1) if num_workers is None else num_workers
 
     shards = [
         (k, min(shard_episodes, num_episodes - k * shard_episodes))
@@ -201,5 +227,7 @@ def collect(
         dataset.save(path, overwrite=overwrite)
         for f in files.values():
             f.unlink(missing_ok=True)
-        work.rmdir() if not any(work.iterdir()) else None
+        (work / "manifest.json").unlink(missing_ok=True)
+        if not any(work.iterdir()):
+            work.rmdir()
     return dataset
