@@ -25,13 +25,11 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import (
-    ValueEstimators,
-    dispatch_value_estimator,
     distance_loss,
 )
-from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_gofar.data.relabel import STRATEGIES
+from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
 
 __all__ = ["ActionableModelLoss"]
 
@@ -40,7 +38,7 @@ RANDOM_GOAL_SOURCE = STRATEGIES.index("random")
 _CHAIN_TARGETS = ("next_q", "td")
 
 
-class ActionableModelLoss(LossModule):
+class ActionableModelLoss(TD0GammaMixin, LossModule):
     r"""TorchRL implementation of the ActionableModel baseline of the GoFAR paper.
 
     Actionable Models: Chebotar et al., "Actionable Models: Unsupervised Offline
@@ -195,10 +193,6 @@ class ActionableModelLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
-    #: the paper's and the public code's discount (table 3).
-    DEFAULT_GAMMA = 0.98
 
     out_keys = [
         "loss_qvalue",
@@ -274,6 +268,9 @@ class ActionableModelLoss(LossModule):
         )
 
     # -- keys ---------------------------------------------------------------------
+    def _estimator_value_key(self) -> NestedKey:
+        return self.tensor_keys.state_action_value
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
             self._value_estimator.set_keys(
@@ -292,15 +289,15 @@ class ActionableModelLoss(LossModule):
             ("next", self.tensor_keys.done),
             ("next", self.tensor_keys.terminated),
             *obs_keys,
-            *[_join("next", key) for key in obs_keys],
+            *[join_key("next", key) for key in obs_keys],
         ]
         if self.goal_chaining:
             keys.append(self.tensor_keys.goal_source)
-        self._in_keys = list(dict.fromkeys(_flat(k) for k in keys))
+        self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
 
     def _critic_state_keys(self) -> list[NestedKey]:
-        action = _as_tuple(self.tensor_keys.action)
-        return [k for k in self.qvalue_network.in_keys if _as_tuple(k) != action]
+        action = as_tuple(self.tensor_keys.action)
+        return [k for k in self.qvalue_network.in_keys if as_tuple(k) != action]
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -314,11 +311,11 @@ class ActionableModelLoss(LossModule):
 
     def _check_keys(self, tensordict: TensorDictBase) -> None:
         missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
-        terminated = ("next", *_as_tuple(self.tensor_keys.terminated))
-        missing = [k for k in missing if _as_tuple(k) != terminated]
+        terminated = ("next", *as_tuple(self.tensor_keys.terminated))
+        missing = [k for k in missing if as_tuple(k) != terminated]
         if missing:
             hint = ""
-            if any(_as_tuple(k) == _as_tuple(self.tensor_keys.goal_source) for k in missing):
+            if any(as_tuple(k) == as_tuple(self.tensor_keys.goal_source) for k in missing):
                 hint = (
                     " goal_source is written by HindsightRelabel; pass goal_chaining=False "
                     "to train without goal chaining."
@@ -331,29 +328,6 @@ class ActionableModelLoss(LossModule):
             )
 
     # -- value estimator ------------------------------------------------------------
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        """Build the TD(0) estimator that supplies gamma and the terminated mask.
-
-        ``gamma`` defaults to 0.98 (the paper's table 3) when not given.
-        """
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            return LossModule.make_value_estimator(self, value_type, **hyperparams)
-        hyperparams.setdefault("gamma", self.DEFAULT_GAMMA)
-        dispatch_value_estimator(
-            self,
-            self.default_value_estimator if value_type is None else value_type,
-            supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys={
-                "value": self.tensor_keys.state_action_value,
-                "reward": self.tensor_keys.reward,
-                "done": self.tensor_keys.done,
-                "terminated": self.tensor_keys.terminated,
-            },
-            **hyperparams,
-        )
-        return self
 
     def bounds(self) -> tuple[float | None, float | None] | None:
         """The target clamp in use: ``(-1/(1-gamma), 0)`` for ``target_bounds="auto"``."""
@@ -494,16 +468,3 @@ class ActionableModelLoss(LossModule):
             "target_qvalue_network_params",
         )
         return out
-
-
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return key if isinstance(key, tuple) else (key,)
-
-
-def _join(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
-    return (*_as_tuple(prefix), *_as_tuple(key))
-
-
-def _flat(key: NestedKey) -> NestedKey:
-    key = _as_tuple(key)
-    return key[0] if len(key) == 1 else key

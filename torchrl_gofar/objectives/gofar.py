@@ -23,17 +23,16 @@ from tensordict.nn import (
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
-from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_gofar.divergences import FDivergence, get_divergence
+from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
 
 __all__ = ["GoFARLoss"]
 
 _ACTOR_LOSSES = ("auto", "mse", "nll")
 
 
-class GoFARLoss(LossModule):
+class GoFARLoss(TD0GammaMixin, LossModule):
     r"""TorchRL implementation of the GoFAR loss (Ma et al., NeurIPS 2022).
 
     Presented in "Offline Goal-Conditioned Reinforcement Learning via
@@ -173,10 +172,6 @@ class GoFARLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
-    #: the paper's and the public code's discount (table 3).
-    DEFAULT_GAMMA = 0.98
 
     out_keys = [
         "loss_value",
@@ -250,10 +245,10 @@ class GoFARLoss(LossModule):
             ("next", self.tensor_keys.terminated),
             *self.actor_network.in_keys,
             *self.value_network.in_keys,
-            *[_join("next", key) for key in self.value_network.in_keys],
-            *[_join(self.tensor_keys.initial, key) for key in self.value_network.in_keys],
+            *[join_key("next", key) for key in self.value_network.in_keys],
+            *[join_key(self.tensor_keys.initial, key) for key in self.value_network.in_keys],
         ]
-        self._in_keys = list(dict.fromkeys(_flat(k) for k in keys))
+        self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -268,8 +263,8 @@ class GoFARLoss(LossModule):
     def _check_keys(self, tensordict: TensorDictBase) -> None:
         missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
         # terminated falls back to done, as in TorchRL's TD estimators
-        terminated = ("next", *_as_tuple(self.tensor_keys.terminated))
-        missing = [k for k in missing if _as_tuple(k) != terminated]
+        terminated = ("next", *as_tuple(self.tensor_keys.terminated))
+        missing = [k for k in missing if as_tuple(k) != terminated]
         if missing:
             raise KeyError(
                 f"GoFARLoss: the input tensordict lacks {missing}. Rename them with "
@@ -280,29 +275,6 @@ class GoFARLoss(LossModule):
             )
 
     # -- value estimator ---------------------------------------------------------
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        """Build the TD(0) estimator that supplies gamma and the terminated mask.
-
-        ``gamma`` defaults to 0.98 (the paper's table 3) when not given.
-        """
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            return LossModule.make_value_estimator(self, value_type, **hyperparams)
-        hyperparams.setdefault("gamma", self.DEFAULT_GAMMA)
-        dispatch_value_estimator(
-            self,
-            self.default_value_estimator if value_type is None else value_type,
-            supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys={
-                "value": self.tensor_keys.value,
-                "reward": self.tensor_keys.reward,
-                "done": self.tensor_keys.done,
-                "terminated": self.tensor_keys.terminated,
-            },
-            **hyperparams,
-        )
-        return self
 
     # -- pieces -------------------------------------------------------------------
     def _value(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
@@ -397,16 +369,3 @@ class GoFARLoss(LossModule):
             "target_value_network_params",
         )
         return out
-
-
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return key if isinstance(key, tuple) else (key,)
-
-
-def _join(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
-    return (*_as_tuple(prefix), *_as_tuple(key))
-
-
-def _flat(key: NestedKey) -> NestedKey:
-    key = _as_tuple(key)
-    return key[0] if len(key) == 1 else key

@@ -22,9 +22,9 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
-from torchrl.objectives.value import ValueEstimatorBase
+from torchrl.objectives.utils import distance_loss
 
+from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
 from torchrl_gofar.objectives.gcsl import (
     _check_keys,
     _is_probabilistic,
@@ -37,7 +37,7 @@ __all__ = ["WGCSLLoss"]
 _ADVANTAGES = ("policy", "data")
 
 
-class WGCSLLoss(LossModule):
+class WGCSLLoss(TD0GammaMixin, LossModule):
     r"""Weighted goal-conditioned supervised learning (WGCSL; Yang et al., ICLR 2022).
 
     Presented in "Rethinking Goal-conditioned Supervised Learning and Its
@@ -154,10 +154,6 @@ class WGCSLLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
-    #: the paper's and the public code's discount (table 3).
-    DEFAULT_GAMMA = 0.98
 
     out_keys = [
         "loss_qvalue",
@@ -232,10 +228,10 @@ class WGCSLLoss(LossModule):
     @property
     def _optional_keys(self) -> tuple:
         # terminated falls back to done, as in TorchRL's TD estimators
-        keys = [("next", *_as_tuple(self.tensor_keys.terminated))]
+        keys = [("next", *as_tuple(self.tensor_keys.terminated))]
         if not self.use_offset_weight:
-            keys.append(_flat(self.tensor_keys.goal_offset))
-        return tuple(_flat(k) for k in keys)
+            keys.append(flat_key(self.tensor_keys.goal_offset))
+        return tuple(flat_key(k) for k in keys)
 
     def _set_in_keys(self) -> None:
         action = self.tensor_keys.action
@@ -245,13 +241,13 @@ class WGCSLLoss(LossModule):
             ("next", self.tensor_keys.done),
             ("next", self.tensor_keys.terminated),
             *self.actor_network.in_keys,
-            *[_join("next", key) for key in self.actor_network.in_keys],
+            *[join_key("next", key) for key in self.actor_network.in_keys],
             *self.qvalue_network.in_keys,
-            *[_join("next", key) for key in self.qvalue_network.in_keys if key != action],
+            *[join_key("next", key) for key in self.qvalue_network.in_keys if key != action],
         ]
         if self.use_offset_weight:
             keys.append(self.tensor_keys.goal_offset)
-        self._in_keys = list(dict.fromkeys(_flat(k) for k in keys))
+        self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -264,29 +260,6 @@ class WGCSLLoss(LossModule):
         self._in_keys = values
 
     # -- value estimator ---------------------------------------------------------
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        """Build the TD(0) estimator that supplies gamma and the terminated mask.
-
-        ``gamma`` defaults to 0.98 (the paper's table 3) when not given.
-        """
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            return LossModule.make_value_estimator(self, value_type, **hyperparams)
-        hyperparams.setdefault("gamma", self.DEFAULT_GAMMA)
-        dispatch_value_estimator(
-            self,
-            self.default_value_estimator if value_type is None else value_type,
-            supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys={
-                "value": self.tensor_keys.value,
-                "reward": self.tensor_keys.reward,
-                "done": self.tensor_keys.done,
-                "terminated": self.tensor_keys.terminated,
-            },
-            **hyperparams,
-        )
-        return self
 
     def _gamma(self) -> Tensor:
         # not a ``gamma`` attribute: TorchRL's dispatch_value_estimator reads that one
@@ -398,16 +371,3 @@ class WGCSLLoss(LossModule):
             "target_qvalue_network_params",
         )
         return out
-
-
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return key if isinstance(key, tuple) else (key,)
-
-
-def _join(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
-    return (*_as_tuple(prefix), *_as_tuple(key))
-
-
-def _flat(key: NestedKey) -> NestedKey:
-    key = _as_tuple(key)
-    return key[0] if len(key) == 1 else key
