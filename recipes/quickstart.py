@@ -14,7 +14,7 @@ The point mass is a toy stand-in for FetchReach (same 50-step episodes,
 5 cm-style success radius scaled to the arena): position x in [-1, 1]^2,
 action a in [-1, 1]^2, x' = clip(x + 0.1 a), success when ||x - g|| <= 0.1.
 
-    python recipes/quickstart.py                 # defaults: ~80 s on 2 idle CPU cores
+    python recipes/quickstart.py                 # defaults: ~90 s on 2 idle CPU cores
 
 Measured with the defaults (seed 0): GoFAR success 0.893 +- 0.309, final
 distance 0.064, discounted return 17.7 over 1000 evaluation episodes; the
