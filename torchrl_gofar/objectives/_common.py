@@ -61,3 +61,27 @@ class TD0GammaMixin:
             **hyperparams,
         )
         return self
+
+
+class LazyInKeysMixin:
+    """``in_keys`` built on first use by the loss's ``_set_in_keys``, plus a missing-key scan."""
+
+    #: keys that may be absent (e.g. ``("next", "terminated")`` falls back to ``done``)
+    _optional_keys: tuple = ()
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values) -> None:
+        self._in_keys = values
+
+    def _missing_keys(self, tensordict, optional: tuple = ()) -> list[NestedKey]:
+        """The ``in_keys`` absent from ``tensordict`` (minus optional ones)."""
+        skip = {as_tuple(k) for k in (*self._optional_keys, *optional)}
+        return [
+            k for k in self.in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip
+        ]

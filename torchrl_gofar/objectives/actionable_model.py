@@ -29,7 +29,13 @@ from torchrl.objectives.utils import (
 )
 
 from torchrl_gofar.data.relabel import STRATEGIES
-from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
+from torchrl_gofar.objectives._common import (
+    LazyInKeysMixin,
+    TD0GammaMixin,
+    as_tuple,
+    flat_key,
+    join_key,
+)
 
 __all__ = ["ActionableModelLoss"]
 
@@ -38,7 +44,7 @@ RANDOM_GOAL_SOURCE = STRATEGIES.index("random")
 _CHAIN_TARGETS = ("next_q", "td")
 
 
-class ActionableModelLoss(TD0GammaMixin, LossModule):
+class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""TorchRL implementation of the ActionableModel baseline of the GoFAR paper.
 
     Actionable Models: Chebotar et al., "Actionable Models: Unsupervised Offline
@@ -299,20 +305,10 @@ class ActionableModelLoss(TD0GammaMixin, LossModule):
         action = as_tuple(self.tensor_keys.action)
         return [k for k in self.qvalue_network.in_keys if as_tuple(k) != action]
 
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values) -> None:
-        self._in_keys = values
-
     def _check_keys(self, tensordict: TensorDictBase) -> None:
-        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
-        terminated = ("next", *as_tuple(self.tensor_keys.terminated))
-        missing = [k for k in missing if as_tuple(k) != terminated]
+        missing = self._missing_keys(
+            tensordict, (("next", *as_tuple(self.tensor_keys.terminated)),)
+        )
         if missing:
             hint = ""
             if any(as_tuple(k) == as_tuple(self.tensor_keys.goal_source) for k in missing):

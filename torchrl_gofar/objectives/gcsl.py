@@ -25,6 +25,8 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.common import LossModule
 
+from torchrl_gofar.objectives._common import LazyInKeysMixin
+
 __all__ = ["GCSLLoss"]
 
 _ACTOR_LOSSES = ("auto", "mse", "nll")
@@ -67,9 +69,7 @@ def _per_sample_actor_loss(
 
 
 def _check_keys(loss: LossModule, tensordict: TensorDictBase, name: str) -> None:
-    missing = [key for key in loss.in_keys if tensordict.get(key, None) is None]
-    optional = getattr(loss, "_optional_keys", ())
-    missing = [k for k in missing if k not in optional]
+    missing = loss._missing_keys(tensordict)
     if missing:
         raise KeyError(
             f"{name}: the input tensordict lacks {missing}. Rename them with "
@@ -78,7 +78,7 @@ def _check_keys(loss: LossModule, tensordict: TensorDictBase, name: str) -> None
         )
 
 
-class GCSLLoss(LossModule):
+class GCSLLoss(LazyInKeysMixin, LossModule):
     r"""Goal-conditioned behaviour cloning (GCSL; Ghosh et al., ICLR 2021).
 
     Presented in "Learning to Reach Goals via Iterated Supervised Learning",
@@ -152,16 +152,6 @@ class GCSLLoss(LossModule):
     def _set_in_keys(self) -> None:
         keys = [self.tensor_keys.action, *self.actor_network.in_keys]
         self._in_keys = list(dict.fromkeys(keys))
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values) -> None:
-        self._in_keys = values
 
     def make_value_estimator(self, value_type=None, **hyperparams):
         """GCSL has no value function: nothing to build."""

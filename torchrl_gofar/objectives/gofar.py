@@ -25,14 +25,20 @@ from torch import Tensor
 from torchrl.objectives.common import LossModule
 
 from torchrl_gofar.divergences import FDivergence, get_divergence
-from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
+from torchrl_gofar.objectives._common import (
+    LazyInKeysMixin,
+    TD0GammaMixin,
+    as_tuple,
+    flat_key,
+    join_key,
+)
 
 __all__ = ["GoFARLoss"]
 
 _ACTOR_LOSSES = ("auto", "mse", "nll")
 
 
-class GoFARLoss(TD0GammaMixin, LossModule):
+class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""TorchRL implementation of the GoFAR loss (Ma et al., NeurIPS 2022).
 
     Presented in "Offline Goal-Conditioned Reinforcement Learning via
@@ -250,21 +256,10 @@ class GoFARLoss(TD0GammaMixin, LossModule):
         ]
         self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
 
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values) -> None:
-        self._in_keys = values
-
     def _check_keys(self, tensordict: TensorDictBase) -> None:
-        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
-        # terminated falls back to done, as in TorchRL's TD estimators
-        terminated = ("next", *as_tuple(self.tensor_keys.terminated))
-        missing = [k for k in missing if as_tuple(k) != terminated]
+        missing = self._missing_keys(
+            tensordict, (("next", *as_tuple(self.tensor_keys.terminated)),)
+        )
         if missing:
             raise KeyError(
                 f"GoFARLoss: the input tensordict lacks {missing}. Rename them with "

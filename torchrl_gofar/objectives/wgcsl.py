@@ -24,7 +24,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from torchrl_gofar.objectives._common import TD0GammaMixin, as_tuple, flat_key, join_key
+from torchrl_gofar.objectives._common import (
+    LazyInKeysMixin,
+    TD0GammaMixin,
+    as_tuple,
+    flat_key,
+    join_key,
+)
 from torchrl_gofar.objectives.gcsl import (
     _check_keys,
     _is_probabilistic,
@@ -37,7 +43,7 @@ __all__ = ["WGCSLLoss"]
 _ADVANTAGES = ("policy", "data")
 
 
-class WGCSLLoss(TD0GammaMixin, LossModule):
+class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""Weighted goal-conditioned supervised learning (WGCSL; Yang et al., ICLR 2022).
 
     Presented in "Rethinking Goal-conditioned Supervised Learning and Its
@@ -248,16 +254,6 @@ class WGCSLLoss(TD0GammaMixin, LossModule):
         if self.use_offset_weight:
             keys.append(self.tensor_keys.goal_offset)
         self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values) -> None:
-        self._in_keys = values
 
     # -- value estimator ---------------------------------------------------------
 
