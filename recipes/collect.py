@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
-from torchrl_gofar.data import EpisodicDataset, collect
+from torchrl_gofar.data import EpisodicDataset
 from torchrl_gofar.envs import available_tasks, get_task
+from torchrl_gofar.training.datasets import collect_composition
 
 
 def _parse_mixture(items: list[str]) -> list[tuple[str, float]]:
@@ -70,33 +70,23 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
 
         policy = HERPolicyFactory(policy)
     episodes = args.episodes or -(-args.transitions // task.max_steps)
-    common = dict(
+    if args.out.exists() and not args.overwrite:
+        sys.exit(f"{args.out} exists: pass --overwrite to replace it")
+    mixture = dict(_parse_mixture(args.mixture)) if args.mixture else {"random": 1.0}
+    if not args.mixture and policy != "random":
+        mixture = {"policy": 1.0}
+    # same seeds and mixing as the training recipe's self-collected datasets
+    collect_composition(
+        task.name,
+        mixture,
+        num_episodes=episodes,
+        path=args.out,
         seed=args.seed,
         num_workers=args.workers,
         shard_episodes=args.shard_episodes,
         overwrite=args.overwrite,
+        policies={"policy": policy, **({"expert": policy} if not isinstance(policy, str) else {})},
     )
-    if args.out.exists() and not args.overwrite:
-        sys.exit(f"{args.out} exists: pass --overwrite to replace it")
-    if not args.mixture:
-        ds = collect(task.name, policy, num_episodes=episodes, path=args.out, **common)
-    else:
-        parts = []
-        for i, (name, frac) in enumerate(_parse_mixture(args.mixture)):
-            n = round(episodes * frac)
-            part_dir = args.out.parent / f".{args.out.name}.{name}"
-            part = collect(
-                task.name,
-                policy if (name == "expert" and not isinstance(policy, str)) else name,
-                num_episodes=n,
-                work_dir=part_dir,
-                description=f"{name} ({frac:.0%} of the mixture)",
-                **{**common, "seed": args.seed * 10 + i},
-            )
-            parts.append((part, frac))
-            shutil.rmtree(part_dir, ignore_errors=True)
-        ds = EpisodicDataset.mix(parts, num_episodes=episodes, seed=args.seed)
-        ds.save(args.out, overwrite=args.overwrite)
     ds = EpisodicDataset.load(args.out, task=task.name)
     print(
         json.dumps({"path": str(args.out), "checksum": ds.checksum, **ds.episode_stats()}, indent=2)

@@ -67,6 +67,17 @@ def test_evaluation_is_deterministic_for_a_seed():
     assert not torch.allclose(a.final_distance, c.final_distance)
 
 
+def test_evaluate_leaves_torch_thread_count_alone():
+    """TorchRL's batched envs raise the thread count on close; evaluate() undoes it."""
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        evaluate(RandomPolicy(4), "FetchReach", episodes=2, seed=0, num_envs=2)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_evaluate_on_a_prebuilt_env_and_errors():
     env = make_env("FetchReach", num_envs=2, seed=0)
     result = evaluate(FetchReachExpert(), env, episodes=2, seed=0)

@@ -148,7 +148,12 @@ def evaluate(
             lengths.append(n)
     finally:
         if owns_env:
+            threads = torch.get_num_threads()
             env.close()
+            # TorchRL's batched envs raise torch's thread count on close (by their
+            # worker count); a training loop evaluating every N updates would end
+            # up oversubscribing the cores
+            torch.set_num_threads(threads)
     return EvaluationResult(
         discounted_return=torch.cat(returns)[:episodes],
         final_distance=torch.cat(distances)[:episodes],

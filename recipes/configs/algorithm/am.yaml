@@ -1,0 +1,12 @@
+# ActionableModel (Chebotar et al. 2021) as in G.1: DDPG critic + conservative term eq. 59 + goal chaining
+name: am
+hidden: [256, 256, 256]    # shares DDPG's networks (G.2)
+gamma: 0.98                # table 3
+lr_actor: 1.0e-3           # table 3 (AM/DDPG)
+lr_critic: 1.0e-3          # table 3 (AM/DDPG)
+relabel_ratio: null        # null: tables 4-6's best HER rate (0.5; 1.0 on DClawTurn)
+goal_chaining: null        # null: G.1's per-task choice (off for FetchPush/PickAndPlace/Slide)
+num_random_actions: 10     # G.1: 10 random actions
+conservative_coeff: 1.0    # eq. 59 has no coefficient
+tau: 0.05                  # public code: polyak 0.95 ...
+target_update_every: 20    # ... once per 20 updates

@@ -1,0 +1,53 @@
+# torchrl-gofar training recipe: python recipes/train.py [key=value ...]
+# Every key is documented in docs/recipes.md; torchrl_gofar.training.resolve_config
+# validates the whole config before any data is touched.
+defaults:
+  - algorithm: gofar
+  - task: FetchReach
+  - _self_
+
+seed: 0
+# gradient updates. The paper trains 400k updates (G.2), the public code 40k
+# (100 epochs x 20 cycles x 20); 10k keeps the default run under 15 min on 2 CPUs.
+updates: 10000
+# G.2: minibatches of 512 (table 3 says 256; the public code uses 512)
+batch_size: 512
+device: cpu
+num_threads: null          # null: torch's default (all cores)
+
+dataset:
+  path: null               # an EpisodicDataset directory (recipes/collect.py); null: collect + cache
+  composition: null        # random | mixture; null: the task's (G.3)
+  transitions: 100000      # size of a self-collected dataset (the paper's are 1M, G.3)
+  seed: 0                  # collection seed of a self-collected dataset
+  cache_dir: null          # null: $TORCHRL_GOFAR_CACHE or ~/.cache/torchrl_gofar/datasets
+  workers: null            # collection processes; null: all cores
+  verify: true             # check the dataset's sha256 when loading
+
+eval:
+  every: 2500              # updates between evaluations
+  episodes: 20             # per evaluation (the public code uses 10)
+  final_episodes: 100      # for the final metrics in final.json
+  num_envs: 2
+  seed: 1000               # the same evaluation episodes for every run
+
+checkpoint:
+  every: 2500
+
+log:
+  backend: csv             # csv | tensorboard | wandb | none (TorchRL loggers)
+  every: 100
+  project: torchrl-gofar   # wandb project
+
+run_dir: runs/${task.name}/${algorithm.name}/seed${seed}
+resume: false              # true: continue run_dir from its last checkpoint
+progress: true
+
+hydra:
+  run:
+    dir: ${run_dir}
+  sweep:
+    dir: runs/multirun
+    subdir: ${task.name}/${algorithm.name}/seed${seed}
+  job:
+    chdir: false

@@ -1,0 +1,3 @@
+# not in the paper; give dataset.path (e.g. recipes/generate_ogbench.py) or a composition
+name: DMCReacher
+composition: null

@@ -1,0 +1,154 @@
+"""The recipe front ends: Hydra ``recipes/train.py`` for every algorithm, sweep, collect."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchrl_gofar.data import EpisodicDataset, collect
+from torchrl_gofar.training import collect_composition
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+ALGORITHMS = sorted(p.stem for p in (RECIPES / "configs" / "algorithm").glob("*.yaml"))
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("cache")
+    collect(
+        "FetchReach",
+        "random",
+        num_episodes=4,
+        num_workers=0,
+        progress=False,
+        path=root / "FetchReach-random-200-seed0",
+    )
+    return root
+
+
+def tiny_overrides(cache: Path, run_dir: Path) -> list[str]:
+    return [
+        "updates=4",
+        "batch_size=16",
+        "num_threads=1",
+        "algorithm.hidden=[16]",
+        "dataset.transitions=200",
+        f"dataset.cache_dir={cache}",
+        "eval.every=2",
+        "eval.episodes=1",
+        "eval.final_episodes=1",
+        "eval.num_envs=1",
+        "checkpoint.every=2",
+        "progress=false",
+        f"run_dir={run_dir}",
+    ]
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_hydra_recipe_trains_every_algorithm_on_fetchreach(cache, tmp_path, algorithm, capsys):
+    from hydra import compose, initialize_config_dir
+
+    train = _load("train")
+    run_dir = tmp_path / algorithm
+    with initialize_config_dir(str(RECIPES / "configs"), version_base="1.3"):
+        cfg = compose("config", [f"algorithm={algorithm}", *tiny_overrides(cache, run_dir)])
+    final = train.main(cfg)  # Hydra passes an explicit config straight through
+    assert final["algorithm"] == algorithm and final["updates"] == 4
+    assert json.loads((run_dir / "final.json").read_text()) == final
+    assert "success rate" in capsys.readouterr().out
+
+
+def _run(args: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, **kw
+    )
+
+
+def test_train_cli_end_to_end_and_resume(cache, tmp_path):
+    run_dir = tmp_path / "run"
+    args = [str(RECIPES / "train.py"), "algorithm=gcsl", *tiny_overrides(cache, run_dir)]
+    done = _run(args)
+    assert done.returncode == 0, done.stderr
+    assert "GCSL on FetchReach (seed 0, 4 updates" in done.stdout
+    assert (run_dir / ".hydra" / "config.yaml").exists()
+    again = _run(args)  # same run_dir without resume=true: refused with one clear line
+    assert again.returncode != 0
+    assert "already holds a run: pass resume=true" in again.stderr
+    assert "Traceback" not in again.stderr
+    more = _run([*args, "resume=true", "updates=6"])
+    assert more.returncode == 0, more.stderr
+    assert json.loads((run_dir / "final.json").read_text())["updates"] == 6
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("updates=0", "error: updates must be an integer >= 1, got 0."),
+        ("algorithm.lr_actor=-1", "error: gofar.lr_actor must be a positive number"),
+        ("eval.episode=3", "Could not override 'eval.episode'"),  # Hydra's own check
+        ("algorithm=sac", "Could not find 'algorithm/sac'"),
+        ("task=FetchJump", "Could not find 'task/FetchJump'"),
+    ],
+)
+def test_train_cli_config_errors(tmp_path, override, message):
+    done = _run([str(RECIPES / "train.py"), override, f"run_dir={tmp_path / 'r'}"])
+    assert done.returncode != 0
+    assert message in done.stderr
+    assert not (tmp_path / "r" / "checkpoints").exists()
+
+
+def test_train_cli_rejects_a_dataset_of_another_task(tmp_path):
+    push = tmp_path / "push"
+    collect("FetchPush", "random", num_episodes=1, num_workers=0, progress=False, path=push)
+    done = _run([str(RECIPES / "train.py"), f"dataset.path={push}", f"run_dir={tmp_path / 'r'}"])
+    assert done.returncode != 0
+    assert "error:" in done.stderr and "FetchPush" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_sweep_runs_in_parallel_and_skips_finished_runs(cache, tmp_path):
+    root = tmp_path / "sweep"
+    overrides = [o for o in tiny_overrides(cache, root) if not o.startswith("run_dir")]
+    args = [str(RECIPES / "sweep.py"), "--algorithms", "gcsl", "wgcsl", "--seeds", "0", "1"]
+    args += ["--root", str(root), "--jobs", "2", "--", *overrides]
+    done = _run(args)
+    assert done.returncode == 0, done.stdout + done.stderr
+    finals = sorted(root.glob("FetchReach/*/seed*/final.json"))
+    assert len(finals) == 4
+    again = _run(args)
+    assert again.returncode == 0 and "4 runs, 4 already finished" in again.stdout
+    bad = _run([*args[: -len(overrides)], "seed=3"])
+    assert bad.returncode != 0 and "set by the sweep" in bad.stderr
+
+
+def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
+    collect_recipe = _load("collect")
+    out = tmp_path / "cli"
+    args = ["--task", "FetchPush", "--episodes", "4", "--workers", "0", "--out", str(out)]
+    collect_recipe.main([*args, "--mixture", "expert=0.5", "random=0.5"])
+    lib = collect_composition(
+        "FetchPush",
+        {"expert": 0.5, "random": 0.5},
+        num_episodes=4,
+        path=tmp_path / "lib",
+        num_workers=0,
+        progress=False,
+    )
+    assert EpisodicDataset.load(out).checksum == lib.checksum
+    with pytest.raises(ValueError, match="no scripted expert"):
+        collect_composition(
+            "FetchSlide", {"expert": 0.1, "random": 0.9}, num_episodes=2, path=tmp_path / "s"
+        )

@@ -1,0 +1,467 @@
+"""The result report on fake run directories (no training involved)."""
+
+from __future__ import annotations
+
+import csv
+import doctest
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from torchrl_gofar.training import paper_results, report
+from torchrl_gofar.training.report import (
+    build_report,
+    find_runs,
+    format_markdown,
+    plot_learning_curves,
+    rank_values,
+    summarize,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+METRICS = ("discounted_return", "final_distance", "success_rate")
+HEADER = [
+    "update",
+    "wall_time_s",
+    "episodes",
+    "discounted_return",
+    "discounted_return_std",
+    "final_distance",
+    "final_distance_std",
+    "success_rate",
+    "success_rate_std",
+]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+# final metrics per seed (seeds 0, 1, 2); AM has no FetchPush run, and
+# FetchPush / WGCSL seed 2 is unfinished (UNFINISHED_LAST is its last eval row)
+FINAL = {
+    ("FetchReach", "gofar"): {
+        "discounted_return": [28.0, 29.0, 27.5],
+        "final_distance": [0.010, 0.012, 0.011],
+        "success_rate": [1.0, 1.0, 1.0],
+    },
+    ("FetchReach", "wgcsl"): {
+        "discounted_return": [20.0, 22.0, 21.0],
+        "final_distance": [0.020, 0.018, 0.022],
+        "success_rate": [1.0, 1.0, 1.0],
+    },
+    ("FetchReach", "am"): {
+        "discounted_return": [30.0, 30.5, 29.5],
+        "final_distance": [0.005, 0.006, 0.007],
+        "success_rate": [0.9, 1.0, 0.95],
+    },
+    ("FetchPush", "gofar"): {
+        "discounted_return": [18.0, 19.0, 17.0],
+        "final_distance": [0.030, 0.035, 0.040],
+        "success_rate": [0.9, 0.8, 0.85],
+    },
+    ("FetchPush", "wgcsl"): {
+        "discounted_return": [14.0, 15.0],
+        "final_distance": [0.05, 0.04],
+        "success_rate": [0.7, 0.8],
+    },
+}
+UNFINISHED_LAST = {"discounted_return": 16.0, "final_distance": 0.06, "success_rate": 0.6}
+SHA = {"FetchReach": "a" * 64, "FetchPush": "b" * 64}
+
+
+def write_run(root, task, algorithm, seed, final, evals, *, updates=100, sha=None, where=None):
+    """A run directory as the training recipe writes it; ``final=None``: unfinished."""
+    run = root / (where or f"{task}/{algorithm}/seed{seed}")
+    run.mkdir(parents=True)
+    config = {
+        "algorithm": {"name": algorithm, "lr_actor": 5e-4},
+        "task": {"name": task, "gamma": 0.98},
+        "seed": seed,
+        "updates": updates,
+    }
+    (run / "config.yaml").write_text(yaml.safe_dump(config))
+    with (run / "eval.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(HEADER)
+        for update, values in evals:
+            row = {"update": update, "wall_time_s": update / 10, "episodes": 10}
+            row.update({m: values[m] for m in METRICS})
+            row.update({f"{m}_std": 0.1 for m in METRICS})
+            writer.writerow([row[c] for c in HEADER])
+    if final is not None:
+        metrics = {**final, **{f"{m}_std": 0.1 for m in METRICS}}
+        data = {
+            "task": task,
+            "algorithm": algorithm,
+            "seed": seed,
+            "updates": updates,
+            "episodes": 100,
+            "wall_time_s": 12.5,
+            "dataset": {
+                "path": f"datasets/{task}",
+                "sha256": sha or SHA[task],
+                "transitions": 1000,
+            },
+            "metrics": metrics,
+        }
+        (run / "final.json").write_text(json.dumps(data))
+    return run
+
+
+def finished_evals(final):
+    # three evaluations climbing to the final values
+    return [(u, {m: v * (0.5 + u / 200) for m, v in final.items()}) for u in (0, 50, 100)]
+
+
+@pytest.fixture
+def runs_root(tmp_path):
+    root = tmp_path / "runs"
+    for (task, algorithm), metrics in FINAL.items():
+        for seed in range(len(metrics["discounted_return"])):
+            final = {m: metrics[m][seed] for m in METRICS}
+            write_run(root, task, algorithm, seed, final, finished_evals(final))
+    half = {m: v / 2 for m, v in UNFINISHED_LAST.items()}
+    write_run(root, "FetchPush", "wgcsl", 2, None, [(0, half), (50, UNFINISHED_LAST)])
+    return root
+
+
+def section(markdown: str, title: str) -> str:
+    start = markdown.index(f"## {title}")
+    end = markdown.find("\n## ", start + 1)
+    return markdown[start : end if end >= 0 else None]
+
+
+def tables(text: str) -> list[dict[str, list[str]]]:
+    """Markdown tables in ``text`` as ``{first cell: [other cells]}`` (header under "Task")."""
+    out, current = [], None
+    for line in text.splitlines():
+        if not line.startswith("|"):
+            current = None
+            continue
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if cells[0].startswith("---"):
+            continue
+        if current is None:
+            current = {}
+            out.append(current)
+        current[cells[0]] = cells[1:]
+    return out
+
+
+def cell(mean, std, n, decimals):
+    return f"{mean:.{decimals}f} ± {std:.{decimals}f} ({n})"
+
+
+# ---------------------------------------------------------------------------
+
+
+def test_docstring_examples():
+    for module in (report, paper_results):
+        result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+        assert result.attempted > 0 and result.failed == 0
+
+
+def test_rank_values_ties_and_direction():
+    assert rank_values([1.0, 3.0, 2.0], higher_is_better=True) == [3.0, 1.0, 2.0]
+    assert rank_values([1.0, 3.0, 2.0], higher_is_better=False) == [1.0, 3.0, 2.0]
+    # equal within 1e-12 is a tie (0.1 + 0.2 != 0.3 in floating point)
+    assert rank_values([0.1 + 0.2, 0.3, 0.0], higher_is_better=True) == [1.5, 1.5, 3.0]
+    assert rank_values([5.0, 5.0, 5.0], higher_is_better=True) == [2.0, 2.0, 2.0]
+
+
+def test_find_runs_and_summary_numbers(runs_root):
+    runs = find_runs(runs_root)
+    assert len(runs) == 15
+    assert [r.name for r in runs if not r.finished] == [str(Path("FetchPush/wgcsl/seed2"))]
+    summary = summarize(runs)
+    assert summary.tasks == ("FetchReach", "FetchPush")
+    assert summary.algorithms == ("gofar", "wgcsl", "am")
+    assert ("FetchPush", "am") not in summary.cells
+    for (task, algorithm), metrics in FINAL.items():
+        for m in METRICS:
+            values = np.array(metrics[m])
+            stats = summary.cells[(task, algorithm)][m]
+            assert stats.mean == pytest.approx(values.mean(), abs=1e-12)
+            assert stats.std == pytest.approx(values.std(ddof=1), abs=1e-12)
+            assert stats.n == len(values)
+            assert stats.seeds == tuple(range(len(values)))
+    assert any("unfinished" in w and "seed2" in w for w in summary.warnings)
+
+
+def test_single_seed_std_is_zero(tmp_path):
+    final = {"discounted_return": 3.0, "final_distance": 0.1, "success_rate": 0.5}
+    write_run(tmp_path, "FetchSlide", "gofar", 0, final, finished_evals(final), sha="c" * 64)
+    stats = summarize(find_runs(tmp_path)).cells[("FetchSlide", "gofar")]["discounted_return"]
+    assert (stats.mean, stats.std, stats.n) == (3.0, 0.0, 1)
+
+
+def test_nan_cell_is_never_best(tmp_path):
+    for algorithm, distance in (("gofar", float("nan")), ("gcsl", 0.2)):
+        final = {"discounted_return": 1.0, "final_distance": distance, "success_rate": 0.5}
+        write_run(tmp_path, "FetchSlide", algorithm, 0, final, [], sha="c" * 64)
+    md = format_markdown(summarize(find_runs(tmp_path)), paper=False)
+    dist = tables(section(md, "Final distance"))[0]
+    assert dist["FetchSlide"] == ["nan ± 0.000 (1)", "**0.200 ± 0.000 (1)**"]
+    assert dist["Average rank"] == ["—", "**1.00**"]
+
+
+def test_markdown_tables_bold_missing_and_ranks(runs_root):
+    md = format_markdown(summarize(find_runs(runs_root)), paper=False)
+    assert "Paper (" not in md
+    assert "unfinished" in md and "FetchPush/wgcsl/seed2" in md
+
+    ret = tables(section(md, "Discounted return"))
+    assert len(ret) == 1
+    ours = ret[0]
+    assert ours["Task"] == ["GoFAR", "WGCSL", "AM"]
+    am = np.array(FINAL[("FetchReach", "am")]["discounted_return"])
+    gofar = np.array(FINAL[("FetchReach", "gofar")]["discounted_return"])
+    assert ours["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 2)}**"
+    assert ours["FetchReach"][0] == cell(gofar.mean(), gofar.std(ddof=1), 3, 2)
+    assert ours["FetchPush"][2] == "—"
+    assert ours["FetchPush"][0].startswith("**")  # 18.0 > 14.5
+    assert ours["FetchPush"][1] == "14.50 ± 0.71 (2)"  # the unfinished seed is left out
+    # FetchReach: AM 1, GoFAR 2, WGCSL 3; FetchPush: GoFAR 1, WGCSL 2
+    assert ours["Average rank"] == ["1.50", "2.50", "**1.00**"]
+
+    # distance: lower is better, so AM (0.006) is bold on FetchReach
+    dist = tables(section(md, "Final distance"))[0]
+    am = np.array(FINAL[("FetchReach", "am")]["final_distance"])
+    assert dist["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 3)}**"
+    assert not dist["FetchReach"][0].startswith("**")
+    assert dist["Average rank"] == ["1.50", "2.50", "**1.00**"]
+
+    # success: GoFAR and WGCSL tie at 1.0 on FetchReach, both bold, ranks 1.5 each
+    succ = tables(section(md, "Success rate"))[0]
+    assert succ["FetchReach"][:2] == ["**1.00 ± 0.00 (3)**"] * 2
+    assert succ["FetchReach"][2] == "0.95 ± 0.05 (3)"
+    assert succ["Average rank"] == ["**1.25**", "1.75", "3.00"]
+
+
+def test_paper_tables(runs_root):
+    md = format_markdown(summarize(find_runs(runs_root)), paper=True)
+    assert "table 7" not in md  # no ablation variant among the runs
+    succ_section = section(md, "Success rate")
+    assert "Paper (Ma et al. 2022, table 6)" in succ_section
+    assert "all 6 tasks" in succ_section
+    ours, paper = tables(succ_section)[:2]
+    assert paper["Task"] == ["GoFAR", "WGCSL", "AM"]
+    assert list(paper) == ["Task", "FetchReach", "FetchPush", "Average rank"]
+    # FetchReach: GoFAR 1.0 and AM 1.0 tie (bold), WGCSL 0.99
+    assert paper["FetchReach"] == ["**1.00 ± 0.00**", "0.99 ± 0.01", "**1.00 ± 0.00**"]
+
+    # distance, restricted to these 2 tasks x 3 methods: FetchReach WGCSL/AM tie at
+    # 0.007 (1.5 each), GoFAR 3; FetchPush GoFAR 1, WGCSL 2, AM 3
+    paper = tables(section(md, "Final distance"))[1]
+    assert paper["FetchReach"][1] == "**0.007 ± 0.0043**"  # the paper's extra digit kept
+    assert paper["Average rank"] == ["2.00", "**1.75**", "2.25"]
+    assert "Paper (Ma et al. 2022, table 4)" in section(md, "Discounted return")
+    assert md.count("Best HER relabelling rate") == 1 and "AM 0.5" in md
+
+
+def test_paper_ablation_table_when_variant_present(tmp_path):
+    final = {"discounted_return": 28.0, "final_distance": 0.01, "success_rate": 1.0}
+    for algorithm in ("gofar", "gofar_her", "iql"):
+        write_run(tmp_path, "FetchReach", algorithm, 0, final, finished_evals(final))
+    md = format_markdown(summarize(find_runs(tmp_path)))
+    ret = section(md, "Discounted return")
+    assert "table 7" in ret
+    ours, main, ablation = tables(ret)
+    assert ours["Task"] == ["GoFAR", "GoFAR (HER)", "IQL"]
+    assert main["Task"] == ["GoFAR"]
+    assert ablation["Task"] == ["GoFAR", "GoFAR (HER)"]
+    assert ablation["FetchReach"] == ["27.80 ± 0.55", "**28.30 ± 0.65**"]
+
+
+def test_paper_data():
+    t4 = paper_results.PAPER_TABLES["discounted_return"]
+    assert t4.number == 4 and t4.values["FetchReach"]["gcsl"] == (20.91, 2.78)
+    assert t4.values["DClawTurn"]["am"] == (2.82, 1.71)
+    assert t4.average_rank == {"gofar": 1.5, "wgcsl": 3, "gcsl": 4.17, "am": 2.83, "ddpg": 4}
+    t5 = paper_results.PAPER_TABLES["final_distance"]
+    assert t5.values["FetchSlide"]["ddpg"] == (0.353, 0.248)
+    assert t5.average_rank["ddpg"] == 4.5
+    t6 = paper_results.PAPER_TABLES["success_rate"]
+    assert t6.values["HandReach"]["ddpg"] == (0.023, 0.054)
+    assert t6.average_rank["am"] == 3.33
+    assert paper_results.PAPER_ABLATION.values["DClawTurn"]["gofar_her"] == (10.51, 3.51)
+    assert {r["gofar_kl"] for r in paper_results.PAPER_ABLATION.values.values()} == {(0.0, 0.0)}
+    assert paper_results.BEST_HER_RATE["am"]["DClawTurn"] == 1.0
+    assert paper_results.PAPER_ALGORITHMS["GoFAR (Binary)"] == "gofar_binary"
+    assert "3 seeds" in paper_results.SEEDS_NOTE and paper_results.PAPER_SEEDS == 10
+
+
+def test_include_unfinished(runs_root):
+    summary = summarize(find_runs(runs_root), include_unfinished=True)
+    for m in METRICS:
+        values = np.array([*FINAL[("FetchPush", "wgcsl")][m], UNFINISHED_LAST[m]])
+        stats = summary.cells[("FetchPush", "wgcsl")][m]
+        assert stats.mean == pytest.approx(values.mean(), abs=1e-12)
+        assert stats.std == pytest.approx(values.std(ddof=1), abs=1e-12)
+        assert stats.n == 3 and stats.seeds == (0, 1, 2)
+    md = format_markdown(summary, paper=False)
+    assert tables(section(md, "Discounted return"))[0]["FetchPush"][1] == "15.00 ± 1.00 (3)"
+    assert "last evaluation" in md
+
+
+def test_build_report_files(runs_root, tmp_path, capsys):
+    out = tmp_path / "out"
+    result = build_report(runs_root, out)
+    assert "unfinished" in capsys.readouterr().err
+    names = sorted(p.name for p in result.files)
+    assert names == [
+        "curves_FetchPush.png",
+        "curves_FetchReach.png",
+        "results.csv",
+        "results.md",
+    ]
+    assert (out / "results.md").read_text() == result.markdown
+    for name in ("curves_FetchReach.png", "curves_FetchPush.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 1000
+
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert list(rows[0]) == ["task", "algorithm", "metric", "mean", "std", "n", "seeds"]
+    assert len(rows) == 5 * 3  # 5 (task, algorithm) cells x 3 metrics
+    by_key = {(r["task"], r["algorithm"], r["metric"]): r for r in rows}
+    for (task, algorithm), metrics in FINAL.items():
+        for m, values in metrics.items():
+            row = by_key[(task, algorithm, m)]
+            assert float(row["mean"]) == pytest.approx(np.mean(values), abs=1e-12)
+            assert float(row["std"]) == pytest.approx(np.std(values, ddof=1), abs=1e-12)
+            assert int(row["n"]) == len(values)
+            assert row["seeds"] == " ".join(str(s) for s in range(len(values)))
+
+    runs = tables(section(result.markdown, "Runs"))[0]
+    assert runs["FetchPush"][:3] == ["WGCSL", "0, 1, 2", "2 (50/100)"]
+    assert runs["FetchReach"][3:] == ["100", "`aaaaaaaaaaaa`", "yes"]
+
+    # default output directory
+    default = build_report(runs_root, plots=False, quiet=True)
+    assert default.files == [
+        runs_root / "report" / "results.md",
+        runs_root / "report" / "results.csv",
+    ]
+
+
+def test_dataset_mismatch_warning(tmp_path):
+    for seed, sha in enumerate(["1" * 64, "2" * 64]):
+        final = {"discounted_return": 1.0 + seed, "final_distance": 0.1, "success_rate": 0.5}
+        write_run(tmp_path, "FetchPush", "gcsl", seed, final, finished_evals(final), sha=sha)
+    summary = summarize(find_runs(tmp_path))
+    assert any("different datasets" in w for w in summary.warnings)
+    md = format_markdown(summary)
+    assert "**no**" in tables(section(md, "Runs"))[0]["FetchPush"][-1]
+    assert "`111111111111`" in md and "`222222222222`" in md
+
+
+def test_curves_unaligned_grids(tmp_path):
+    # seeds that never evaluated at the same update: each seed drawn faintly
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    write_run(tmp_path, "Custom", "mine", 0, None, [(10, final), (30, final)])
+    write_run(tmp_path, "Custom", "mine", 1, None, [(20, final), (40, final)])
+    write_run(tmp_path, "Custom", "other", 0, None, [])  # no evaluation yet
+    paths = plot_learning_curves(find_runs(tmp_path), tmp_path / "figs")
+    assert [p.name for p in paths] == ["curves_Custom.png"]
+    assert paths[0].read_bytes()[:8] == PNG_MAGIC
+
+
+def test_only_unfinished_runs(tmp_path):
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    write_run(tmp_path, "FetchReach", "gofar", 0, None, [(10, final)])
+    result = build_report(tmp_path, tmp_path / "out", quiet=True)
+    assert "No finished runs yet." in result.markdown
+    assert (tmp_path / "out" / "results.csv").read_text().strip() == (
+        "task,algorithm,metric,mean,std,n,seeds"
+    )
+    assert (tmp_path / "out" / "curves_FetchReach.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_hidden_directories_skipped(runs_root):
+    # Hydra keeps a copy of the config in <run>/.hydra/config.yaml: not a second run
+    run = runs_root / "FetchReach" / "gofar" / "seed0"
+    (run / ".hydra").mkdir()
+    (run / ".hydra" / "config.yaml").write_text((run / "config.yaml").read_text())
+    assert len(find_runs(runs_root)) == 15
+
+
+def test_duplicate_seed_error(runs_root):
+    final = {m: FINAL[("FetchReach", "gofar")][m][0] for m in METRICS}
+    dup = write_run(runs_root, "FetchReach", "gofar", 0, final, [], where="again/seed0")
+    with pytest.raises(ValueError, match="two runs") as info:
+        find_runs(runs_root)
+    assert str(dup) in str(info.value)
+    assert str(runs_root / "FetchReach" / "gofar" / "seed0") in str(info.value)
+
+
+def test_root_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        find_runs(tmp_path / "nowhere")
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    with pytest.raises(ValueError, match="config.yaml"):
+        build_report(tmp_path / "empty")
+
+
+@pytest.mark.parametrize(
+    ("filename", "content", "message"),
+    [
+        ("eval.csv", "update,discounted_return\n0,1.0\n", "eval.csv: missing column"),
+        ("eval.csv", ",".join(HEADER) + "\n0,0,1,x,0,0,0,0,0\n", "eval.csv, line 2"),
+        ("final.json", "{not json", "final.json"),
+        ("final.json", json.dumps({"metrics": {"success_rate": 1.0}}), "final.json"),
+        ("config.yaml", "task: {name: FetchReach}\nseed: 0\nupdates: 1\n", "config.yaml"),
+        ("config.yaml", "[unclosed", "config.yaml"),
+    ],
+)
+def test_malformed_files(tmp_path, filename, content, message):
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    run = write_run(tmp_path, "FetchReach", "gofar", 0, final, finished_evals(final))
+    (run / filename).write_text(content)
+    with pytest.raises(ValueError, match=message) as info:
+        find_runs(tmp_path)
+    assert str(run / filename) in str(info.value)
+
+
+def _cli_main():
+    spec = importlib.util.spec_from_file_location("report_cli", REPO / "recipes" / "report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_cli_options_in_process(runs_root, tmp_path, capsys):
+    main = _cli_main()
+    out = tmp_path / "cli"
+    argv = [str(runs_root), "--out", str(out), "--metrics", "success_rate", "--no-paper"]
+    assert main([*argv, "--no-plots", "--include-unfinished"]) == 0
+    captured = capsys.readouterr()
+    assert "## Success rate" in captured.out and "## Discounted return" not in captured.out
+    assert "Paper (" not in captured.out
+    assert "0.70 ± 0.10 (3)" in captured.out  # the unfinished seed entered the table
+    assert not list(out.glob("*.png"))
+    assert f"wrote {out / 'results.csv'}" in captured.err
+
+    assert main([str(tmp_path / "missing")]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_cli_end_to_end(runs_root, tmp_path):
+    out = tmp_path / "report out"
+    proc = subprocess.run(
+        [sys.executable, "recipes/report.py", str(runs_root), "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("# Results")
+    assert "Paper (Ma et al. 2022, table 6)" in proc.stdout
+    assert "warning:" in proc.stderr and "unfinished" in proc.stderr
+    for name in ("results.md", "results.csv", "curves_FetchReach.png", "curves_FetchPush.png"):
+        assert f"wrote {out / name}" in proc.stderr
+        assert (out / name).stat().st_size > 0
+    assert (out / "results.md").read_text() == proc.stdout

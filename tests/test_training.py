@@ -1,0 +1,251 @@
+"""The training recipe's library: every algorithm trains, resume is exact, configs are checked."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from torchrl_gofar.data import DatasetTaskMismatchError, EpisodicDataset, collect
+from torchrl_gofar.training import (
+    ALGORITHMS,
+    ConfigError,
+    RunError,
+    Trainer,
+    available_algorithms,
+    resolve_config,
+    train,
+)
+from torchrl_gofar.training.trainer import CHECKPOINT, EVAL_COLUMNS
+
+CONFIGS = Path(__file__).resolve().parents[1] / "recipes" / "configs"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """A dataset cache holding a tiny self-collected random FetchReach dataset (10 episodes)."""
+    root = tmp_path_factory.mktemp("cache")
+    collect(
+        "FetchReach",
+        "random",
+        num_episodes=10,
+        seed=0,
+        num_workers=0,
+        progress=False,
+        path=root / "FetchReach-random-500-seed0",
+    )
+    return root
+
+
+def tiny(cache: Path, run_dir: Path, algorithm: str = "gofar", **over) -> dict:
+    cfg = {
+        "algorithm": {"name": algorithm, "hidden": [32, 32]},
+        "updates": 6,
+        "batch_size": 16,
+        "num_threads": 1,
+        "dataset": {"transitions": 500, "cache_dir": str(cache)},
+        "eval": {"every": 3, "episodes": 2, "final_episodes": 2, "num_envs": 1},
+        "checkpoint": {"every": 3},
+        "log": {"every": 2},
+        "run_dir": str(run_dir),
+        "progress": False,
+    }
+    for key, value in over.items():
+        if isinstance(value, dict):
+            cfg.setdefault(key, {}).update(value)
+        else:
+            cfg[key] = value
+    return cfg
+
+
+@pytest.mark.parametrize("algorithm", available_algorithms())
+def test_every_algorithm_trains_on_fetchreach(cache, tmp_path, algorithm):
+    final = train(tiny(cache, tmp_path / algorithm, algorithm), log=lambda *_: None)
+    run = tmp_path / algorithm
+    assert final["updates"] == 6 and final["algorithm"] == algorithm
+    assert set(final["metrics"]) == set(EVAL_COLUMNS[3:])
+    assert 0.0 <= final["metrics"]["success_rate"] <= 1.0
+    assert final["dataset"]["transitions"] == 500 and len(final["dataset"]["sha256"]) == 64
+    rows = (run / "eval.csv").read_text().splitlines()
+    assert rows[0] == ",".join(EVAL_COLUMNS)
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [3, 6]  # eval at 3, final at 6
+    assert json.loads((run / "final.json").read_text()) == final
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["algorithm"]["name"] == algorithm
+    assert (run / CHECKPOINT).exists()
+    scalars = run / "logs" / "scalars"
+    assert (scalars / "train" / "updates_per_s.csv").exists()
+    assert (scalars / "eval" / "success_rate.csv").exists()
+
+
+def _params(run_dir: Path) -> dict[str, torch.Tensor]:
+    state = torch.load(run_dir / CHECKPOINT, weights_only=False)
+    return state["algorithm"]["modules"]
+
+
+@pytest.mark.parametrize("algorithm", ["gofar", "am", "cql"])
+def test_resume_is_identical_to_an_uninterrupted_run(cache, tmp_path, algorithm):
+    quiet = {"log": lambda *_: None}
+    full = train(tiny(cache, tmp_path / "full", algorithm, updates=12), **quiet)
+    train(tiny(cache, tmp_path / "split", algorithm, updates=6), **quiet)
+    resumed = train(tiny(cache, tmp_path / "split", algorithm, updates=12, resume=True), **quiet)
+    a, b = _params(tmp_path / "full"), _params(tmp_path / "split")
+    assert a.keys() == b.keys() and len(a) > 0
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert resumed["metrics"] == full["metrics"]
+    # the resumed run's eval.csv continues the first part's rows (no duplicates)
+    updates = [
+        int(r.split(",")[0]) for r in (tmp_path / "split" / "eval.csv").read_text().split()[1:]
+    ]
+    assert updates == [3, 6, 9, 12]
+
+
+def test_resume_from_a_mid_run_checkpoint(cache, tmp_path):
+    """Simulate a crash: rows and logs written after the last checkpoint are redone."""
+    run = tmp_path / "run"
+    full = train(tiny(cache, tmp_path / "full", updates=9), log=lambda *_: None)
+    trainer = Trainer(tiny(cache, run, updates=9), log=lambda *_: None)
+    trainer.cfg["updates"] = 5  # stop early: checkpoint at 3, eval rows at 3 and 5
+    trainer.run()
+    (run / "final.json").unlink()
+    state = torch.load(run / CHECKPOINT, weights_only=False)
+    assert state["update"] == 5
+    # roll the checkpoint back to update 3 as a crash between checkpoints would leave it
+    train(tiny(cache, tmp_path / "ck3", updates=3), log=lambda *_: None)
+    (run / CHECKPOINT).write_bytes((tmp_path / "ck3" / CHECKPOINT).read_bytes())
+    resumed = train(tiny(cache, run, updates=9, resume=True), log=lambda *_: None)
+    assert resumed["metrics"] == full["metrics"]
+    updates = [int(r.split(",")[0]) for r in (run / "eval.csv").read_text().split()[1:]]
+    assert updates == [3, 6, 9]
+
+
+def test_finished_run_resumes_as_a_no_op_and_refuses_overwrite(cache, tmp_path):
+    cfg = tiny(cache, tmp_path / "run")
+    first = train(cfg, log=lambda *_: None)
+    with pytest.raises(RunError, match="resume=true"):
+        train(cfg, log=lambda *_: None)
+    messages = []
+    again = train({**cfg, "resume": True}, log=messages.append)
+    assert again == first and "already finished" in messages[0]
+    with pytest.raises(ConfigError, match="algorithm.lr_actor"):
+        changed = tiny(cache, tmp_path / "run", resume=True)
+        changed["algorithm"]["lr_actor"] = 1e-2
+        train(changed, log=lambda *_: None)
+
+
+def test_dataset_of_another_task_is_refused(cache, tmp_path):
+    push = tmp_path / "push"
+    collect("FetchPush", "random", num_episodes=2, num_workers=0, progress=False, path=push)
+    cfg = tiny(cache, tmp_path / "run", dataset={"path": str(push)})
+    with pytest.raises(DatasetTaskMismatchError, match="FetchPush"):
+        train(cfg, log=lambda *_: None)
+    with pytest.raises(FileNotFoundError, match="recipes/collect.py"):
+        train(tiny(cache, tmp_path / "r2", dataset={"path": str(tmp_path / "nope")}))
+
+
+def test_self_collected_dataset_is_cached(cache, tmp_path):
+    messages = []
+    train(tiny(cache, tmp_path / "a", dataset={"transitions": 100}), log=messages.append)
+    assert any("collecting" in m for m in messages)
+    path = cache / "FetchReach-random-100-seed0"
+    assert EpisodicDataset.load(path).num_transitions == 100
+    messages.clear()
+    train(tiny(cache, tmp_path / "b", dataset={"transitions": 100}), log=messages.append)
+    assert not any("collecting" in m for m in messages)
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ({"algorithm": {"name": "nope"}}, "Unknown algorithm 'nope'; choose from"),
+        ({"task": {"name": "FetchJump"}}, "Unknown task 'FetchJump'; choose from"),
+        ({"updates": 0}, "updates must be an integer >= 1"),
+        ({"batch_size": "big"}, "batch_size must be an integer"),
+        ({"eval": {"every": -1}}, "eval.every must be an integer >= 1"),
+        ({"algorithm": {"name": "gofar", "lr_actor": -1}}, "gofar.lr_actor must be a positive"),
+        ({"algorithm": {"name": "gofar", "gamma": 1.5}}, r"gofar.gamma must lie in \(0, 1\)"),
+        ({"algorithm": {"name": "wgcsl", "relabel_ratio": 2}}, "relabel_ratio must lie in"),
+        (
+            {"algorithm": {"name": "gcsl", "lr_critic": 1e-3}},
+            r"Unknown gcsl option\(s\) \['lr_critic'\]",
+        ),
+        ({"algorithm": {"name": "gofar", "divergence": "nope"}}, "nope"),
+        ({"learning_rate": 1}, "Unknown config key 'learning_rate'"),
+        ({"eval": {"episode": 3}}, "Unknown config key 'eval.episode'"),
+        ({"log": {"backend": "mlflow"}}, "log.backend must be one of"),
+        ({"dataset": {"composition": "expert"}}, "dataset.composition must be one of"),
+        ({"resume": "yes"}, "resume must be true or false"),
+    ],
+)
+def test_config_errors_name_the_key(override, match):
+    with pytest.raises((ConfigError, ValueError), match=match):
+        cfg = resolve_config(override)
+        if "divergence" in str(override):  # checked when the loss is built
+            from torchrl_gofar.envs import get_task
+            from torchrl_gofar.networks import InputNormalizer
+            from torchrl_gofar.training import build_algorithm
+
+            task = get_task("FetchReach")
+            norms = (InputNormalizer(task.obs_dim), InputNormalizer(task.goal_dim))
+            build_algorithm("gofar", task, norms, cfg["algorithm"])
+
+
+def test_per_task_defaults_follow_the_paper():
+    def algo(name, task, **kw):
+        return resolve_config({"algorithm": {"name": name, **kw}, "task": {"name": task}})[
+            "algorithm"
+        ]
+
+    assert algo("ddpg", "FetchReach")["relabel_ratio"] == 0.2  # tables 4-6
+    assert algo("ddpg", "FetchPush")["relabel_ratio"] == 0.5
+    assert algo("ddpg", "FetchReach", relabel_ratio=0.7)["relabel_ratio"] == 0.7  # explicit wins
+    assert algo("am", "FetchReach")["goal_chaining"] is True  # G.1
+    assert algo("am", "FetchPush")["goal_chaining"] is False
+    assert algo("am", "FetchPickAndPlace")["goal_chaining"] is False
+    assert algo("am", "DClawTurn")["relabel_ratio"] == 1.0
+    cfg = resolve_config({"task": {"name": "FetchPush"}})
+    assert cfg["dataset"]["composition"] == "mixture"  # G.3
+
+
+@pytest.mark.parametrize(
+    "path", sorted((CONFIGS / "algorithm").glob("*.yaml")), ids=lambda p: p.stem
+)
+def test_algorithm_yaml_matches_the_library_defaults(path):
+    """The Hydra files and ALGORITHMS must not drift apart."""
+    data = yaml.safe_load(path.read_text())
+    spec = ALGORITHMS[data.pop("name")]
+    assert path.stem == spec.name
+    assert set(data) == set(spec.defaults), sorted(set(data) ^ set(spec.defaults))
+    for key, value in data.items():
+        default = spec.defaults[key]
+        if value is None:  # null in yaml: "the per-task / per-variant default"
+            assert (
+                key in spec.per_task.get("FetchPush", {})
+                or key in spec.per_task.get("FetchReach", {})
+                or default is None
+                or key in ("relabel_ratio", "goal_chaining")
+            ), key
+        else:
+            assert value == (list(default) if isinstance(default, tuple) else default), key
+
+
+def test_task_yaml_covers_every_task():
+    from torchrl_gofar.envs import available_tasks
+
+    names = {yaml.safe_load(p.read_text())["name"] for p in (CONFIGS / "task").glob("*.yaml")}
+    assert names == set(available_tasks())
+
+
+def test_optional_logger_backend_missing_is_a_clear_error(cache, tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("tensorboard") is not None:
+        pytest.skip("tensorboard is installed here")
+    cfg = tiny(cache, tmp_path / "run", log={"backend": "tensorboard"})
+    with pytest.raises(ConfigError, match="pip install tensorboard"):
+        train(cfg, log=lambda *_: None)
+    assert not (tmp_path / "run").exists()  # refused before anything was written

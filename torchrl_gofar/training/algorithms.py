@@ -1,0 +1,610 @@
+"""Every method of the comparison behind one interface: build networks + losses, then ``update``.
+
+An :class:`OfflineAlgorithm` holds the TorchRL losses of one method, their
+optimisers and target-network updater, the relabelling options the method
+trains with, and the policy to evaluate. :func:`build_algorithm` makes one
+from a name, a task, dataset statistics and hyper-parameters; the recipe
+(``recipes/train.py``) and the throughput benchmark both use it, so what is
+benchmarked is what is trained.
+
+All methods share :mod:`torchrl_gofar.networks` (3x256 ReLU MLPs with dataset
+normalisation), so a comparison differs only in the loss. The defaults below
+are the paper's (table 3, G.1-G.2) or, where the paper is silent, the public
+GoFAR code's; the recipe configs (``recipes/configs/algorithm/*.yaml``) repeat
+them with their sources.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+from torchrl.objectives import LossModule, SoftUpdate
+
+from torchrl_gofar.envs.registry import GoalTask
+from torchrl_gofar.networks import make_actor, make_qvalue, make_value
+
+__all__ = [
+    "ALGORITHMS",
+    "AlgorithmSpec",
+    "OfflineAlgorithm",
+    "available_algorithms",
+    "build_algorithm",
+    "relabel_options",
+]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """What distinguishes a method in the recipe.
+
+    Attributes:
+        name: the recipe name (``algorithm=<name>``).
+        display: the name in tables (the paper's where it has one).
+        defaults: every hyper-parameter the method accepts, with its default.
+            Unknown keys given to :func:`build_algorithm` are refused.
+        per_task: task-specific defaults used where the value is ``None``
+            (e.g. the paper's best relabel ratio for DDPG on FetchReach).
+        builder: ``(task, normalizers, params) -> OfflineAlgorithm``.
+    """
+
+    name: str
+    display: str
+    defaults: Mapping[str, Any]
+    builder: Callable[..., OfflineAlgorithm]
+    per_task: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+
+class OfflineAlgorithm(nn.Module):
+    """Losses, optimisers and target updates of one method, as one ``nn.Module``.
+
+    Args:
+        name: the method's name.
+        loss: the main TorchRL loss; every ``loss_*`` output it returns is
+            summed (each term's gradient reaches only its own networks, so one
+            optimiser with a parameter group per network is the same as one
+            optimiser per network) except those in ``exclude_terms``.
+        policy: the module to evaluate (its deterministic mode).
+        param_groups: ``[(parameters, lr), ...]`` for the main optimiser.
+        relabel: :class:`~torchrl_gofar.data.HindsightRelabel` keyword arguments.
+        discriminator_loss: optional goal discriminator loss (GoFAR); trained
+            one step per update on the same batch, before the main loss, as
+            the public code does.
+        reward: optional module that rewrites ``("next", "reward")`` before
+            the main loss (GoFAR's discriminator reward).
+        discriminator_lr: learning rate of the discriminator's optimiser.
+        target_tau: SoftUpdate's ``tau`` (``1 - polyak``); ``None`` for no
+            target networks.
+        target_update_every: apply the soft update once every this many updates.
+        exclude_terms: ``loss_*`` outputs that are reported but not optimised.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        loss: LossModule,
+        policy: TensorDictModuleBase,
+        param_groups: list[tuple[list[nn.Parameter], float]],
+        relabel: Mapping[str, Any],
+        *,
+        discriminator_loss: LossModule | None = None,
+        reward: nn.Module | None = None,
+        discriminator_lr: float = 5e-4,
+        target_tau: float | None = None,
+        target_update_every: int = 1,
+        exclude_terms: tuple[str, ...] = (),
+    ) -> None:
+        super().__init__()
+        self.name = name
+        self.loss = loss
+        self.policy = policy
+        self.relabel = dict(relabel)
+        self.discriminator_loss = discriminator_loss
+        self.reward = reward
+        self.exclude_terms = tuple(exclude_terms)
+        groups = [{"params": list(p), "lr": lr} for p, lr in param_groups]
+        groups = [g for g in groups if g["params"]]
+        covered = {id(p) for g in groups for p in g["params"]}
+        trainable = [p for p in loss.parameters() if p.requires_grad]
+        missing = [p for p in trainable if id(p) not in covered]
+        if missing:  # never train a network silently at a default rate
+            raise ValueError(f"{name}: {len(missing)} loss parameters are in no optimiser group.")
+        self.optimizer = torch.optim.Adam(groups)
+        self.discriminator_optimizer = (
+            torch.optim.Adam(discriminator_loss.parameters(), lr=discriminator_lr)
+            if discriminator_loss is not None
+            else None
+        )
+        self.target_updater = SoftUpdate(loss, tau=target_tau) if target_tau is not None else None
+        self.target_update_every = int(target_update_every)
+
+    # ------------------------------------------------------------------ training
+    def discriminator_step(self, batch: TensorDictBase) -> TensorDictBase | None:
+        if self.discriminator_loss is None:
+            return None
+        out = self.discriminator_loss(batch)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        self.discriminator_optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.discriminator_optimizer.step()
+        return out
+
+    def main_losses(self, batch: TensorDictBase) -> tuple[Tensor, TensorDictBase]:
+        if self.reward is not None:
+            with torch.no_grad():
+                batch = self.reward(batch)
+        out = self.loss(batch)
+        terms = [v for k, v in out.items() if k.startswith("loss_") and k not in self.exclude_terms]
+        return sum(terms), out
+
+    def update(self, batch: TensorDictBase, step: int) -> dict[str, Tensor]:
+        """One gradient update on a relabelled batch; ``step`` counts from 0.
+
+        Returns detached scalars (losses and the losses' diagnostics) without
+        reading them on the host, so the caller decides when to sync.
+        """
+        disc = self.discriminator_step(batch)
+        total, out = self.main_losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        if self.target_updater is not None and (step + 1) % self.target_update_every == 0:
+            self.target_updater.step()
+        stats = {k: v.detach() for k, v in out.items() if v.numel() == 1}
+        if disc is not None:
+            stats.update({f"discriminator/{k}": v.detach() for k, v in disc.items()})
+        return stats
+
+    # ------------------------------------------------------------------ state
+    def training_state(self) -> dict[str, Any]:
+        """Everything :meth:`load_training_state` needs to continue bit for bit."""
+        state = {"modules": self.state_dict(), "optimizer": self.optimizer.state_dict()}
+        if self.discriminator_optimizer is not None:
+            state["discriminator_optimizer"] = self.discriminator_optimizer.state_dict()
+        return state
+
+    def load_training_state(self, state: Mapping[str, Any]) -> None:
+        self.load_state_dict(state["modules"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.discriminator_optimizer is not None:
+            self.discriminator_optimizer.load_state_dict(state["discriminator_optimizer"])
+
+
+# --------------------------------------------------------------------------- relabelling
+
+
+def relabel_options(relabel_ratio: float, *, goal_chaining: bool = False) -> dict[str, Any]:
+    """:class:`~torchrl_gofar.data.HindsightRelabel` kwargs for "future" relabelling.
+
+    With ``goal_chaining`` half of the relabelled transitions get a random
+    dataset goal instead of a future one (ActionableModel, G.1).
+    """
+    ratio = float(relabel_ratio)
+    if not 0.0 <= ratio <= 1.0:
+        raise ValueError(f"relabel_ratio must lie in [0, 1], got {relabel_ratio}.")
+    if goal_chaining:
+        return {"strategy": {"current": 1.0 - ratio, "future": ratio / 2, "random": ratio / 2}}
+    return {"strategy": "future", "relabel_ratio": ratio}
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def _nets(task: GoalTask, norms, params, *, probabilistic: bool = False):
+    obs_norm, goal_norm = norms
+    kw = dict(hidden=tuple(params["hidden"]), obs_normalizer=obs_norm, goal_normalizer=goal_norm)
+    dims = (task.obs_dim, task.goal_dim)
+    actor = make_actor(*dims, task.action_dim, probabilistic=probabilistic, **kw)
+    return actor, kw, dims
+
+
+def _params_of(module: nn.Module) -> list[nn.Parameter]:
+    return [p for p in module.parameters() if p.requires_grad]
+
+
+def _loss_params(loss: LossModule, prefix: str) -> list[nn.Parameter]:
+    return [p for n, p in loss.named_parameters() if n.startswith(prefix) and p.requires_grad]
+
+
+def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import (
+        GoalDiscriminatorLoss,
+        GoalDiscriminatorReward,
+        GoFARLoss,
+        gofar_variant,
+        make_goal_discriminator,
+    )
+
+    kwargs = {"divergence": params["divergence"], "relabel_ratio": params["relabel_ratio"]}
+    if params["max_weight"] != "variant":
+        kwargs["max_weight"] = params["max_weight"]
+    variant = gofar_variant(params["variant"], **kwargs)
+    actor, kw, dims = _nets(task, norms, params)
+    value = make_value(*dims, **kw)
+    loss = GoFARLoss(actor, value, delay_value=params["delay_value"], **variant["loss"])
+    loss.make_value_estimator(gamma=params["gamma"])
+    disc_loss = reward = None
+    if variant["train_discriminator"]:
+        disc = make_goal_discriminator(task.goal_dim, hidden=tuple(params["discriminator_hidden"]))
+        disc_loss = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=params["gradient_penalty"])
+        reward = GoalDiscriminatorReward(disc)
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [
+            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
+            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
+        ],
+        variant["relabel"],
+        discriminator_loss=disc_loss,
+        reward=reward,
+        discriminator_lr=params["lr_discriminator"],
+        target_tau=params["tau"] if params["delay_value"] else None,
+        target_update_every=params["target_update_every"],
+    )
+
+
+def _build_gcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import GCSLLoss
+
+    actor, _, _ = _nets(task, norms, params, probabilistic=params["probabilistic"])
+    loss = GCSLLoss(actor)
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [(_loss_params(loss, "actor_network_params"), params["lr_actor"])],
+        relabel_options(params["relabel_ratio"]),
+    )
+
+
+def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import WGCSLLoss
+
+    actor, kw, dims = _nets(task, norms, params)
+    qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    loss = WGCSLLoss(actor, qvalue, advantage=params["advantage"], max_weight=params["max_weight"])
+    loss.make_value_estimator(gamma=params["gamma"])
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [
+            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
+            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
+        ],
+        relabel_options(params["relabel_ratio"]),
+        target_tau=params["tau"],
+        target_update_every=params["target_update_every"],
+    )
+
+
+def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import ActionableModelLoss
+
+    actor, kw, dims = _nets(task, norms, params)
+    qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    chaining = bool(params["goal_chaining"])
+    loss = ActionableModelLoss(
+        actor,
+        qvalue,
+        num_random_actions=params["num_random_actions"],
+        conservative_coeff=params["conservative_coeff"],
+        goal_chaining=chaining,
+    )
+    loss.make_value_estimator(gamma=params["gamma"])
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [
+            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
+            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
+        ],
+        relabel_options(params["relabel_ratio"], goal_chaining=chaining),
+        target_tau=params["tau"],
+        target_update_every=params["target_update_every"],
+    )
+
+
+def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import make_ddpg_her_loss
+
+    actor, kw, dims = _nets(task, norms, params)
+    qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    loss = make_ddpg_her_loss(actor, qvalue, gamma=params["gamma"], action_l2=params["action_l2"])
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [
+            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
+            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
+        ],
+        relabel_options(params["relabel_ratio"]),
+        target_tau=params["tau"],
+        target_update_every=params["target_update_every"],
+    )
+
+
+def _build_iql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import make_iql_loss
+
+    actor, kw, dims = _nets(task, norms, params, probabilistic=True)
+    qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    value = make_value(*dims, **kw)
+    loss = make_iql_loss(
+        actor,
+        qvalue,
+        value,
+        gamma=params["gamma"],
+        expectile=params["expectile"],
+        temperature=params["temperature"],
+    )
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [
+            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
+            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
+            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
+        ],
+        relabel_options(params["relabel_ratio"]),
+        target_tau=params["tau"],
+        target_update_every=params["target_update_every"],
+    )
+
+
+def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl_gofar.objectives import make_cql_loss
+
+    actor, kw, dims = _nets(task, norms, params, probabilistic=True)
+    qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    from torchrl.data import Bounded
+
+    loss = make_cql_loss(
+        actor,
+        qvalue,
+        gamma=params["gamma"],
+        min_q_weight=params["min_q_weight"],
+        # the spec sets the random actions' range and the entropy target (-action_dim)
+        action_spec=Bounded(-1.0, 1.0, shape=(task.action_dim,)),
+    )
+    actor_p = _loss_params(loss, "actor_network_params")
+    q_p = _loss_params(loss, "qvalue_network_params")
+    taken = {id(p) for p in actor_p + q_p}
+    rest = [p for p in loss.parameters() if p.requires_grad and id(p) not in taken]  # log_alpha
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        [(actor_p, params["lr_actor"]), (q_p, params["lr_critic"]), (rest, params["lr_alpha"])],
+        relabel_options(params["relabel_ratio"]),
+        target_tau=params["tau"],
+        target_update_every=params["target_update_every"],
+        # the behaviour-cloning warm-up term replaces loss_actor only when asked for
+        exclude_terms=("loss_actor_bc",),
+    )
+
+
+_COMMON = {"hidden": [256, 256, 256], "gamma": 0.98}
+_TARGETS = {"tau": 0.05, "target_update_every": 20}  # public code: polyak 0.95 per 20 updates
+_GOFAR = {
+    **_COMMON,
+    **_TARGETS,
+    "lr_actor": 5e-4,
+    "lr_critic": 5e-4,
+    "lr_discriminator": 5e-4,
+    "gradient_penalty": 0.01,
+    "discriminator_hidden": [256, 256, 256],
+    "divergence": None,
+    "relabel_ratio": None,
+    "max_weight": "variant",
+    "delay_value": True,
+}
+# the paper's best relabel ratio of DDPG / AM per task (tables 4-6, in parentheses)
+_DDPG_RATIO = {"FetchReach": {"relabel_ratio": 0.2}, "DClawTurn": {"relabel_ratio": 0.2}}
+# AM: goal chaining off for Push, PickAndPlace and Slide (G.1); ratio 1.0 on D'ClawTurn
+_AM_TASKS = {
+    "FetchPush": {"goal_chaining": False},
+    "FetchPickAndPlace": {"goal_chaining": False},
+    "FetchSlide": {"goal_chaining": False},
+    "DClawTurn": {"relabel_ratio": 1.0},
+}
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {}
+
+
+def _register(spec: AlgorithmSpec) -> None:
+    ALGORITHMS[spec.name] = spec
+
+
+for _variant, _display in [
+    ("gofar", "GoFAR"),
+    ("gofar_her", "GoFAR (HER)"),
+    ("gofar_binary", "GoFAR (Binary)"),
+    ("gofar_kl", "GoFAR (KL)"),
+]:
+    _register(AlgorithmSpec(_variant, _display, {**_GOFAR, "variant": _variant}, _build_gofar))
+_register(
+    AlgorithmSpec(
+        "gcsl",
+        "GCSL",
+        {**_COMMON, "lr_actor": 5e-4, "relabel_ratio": 1.0, "probabilistic": False},
+        _build_gcsl,
+    )
+)
+_register(
+    AlgorithmSpec(
+        "wgcsl",
+        "WGCSL",
+        {
+            **_COMMON,
+            **_TARGETS,
+            "lr_actor": 5e-4,
+            "lr_critic": 5e-4,
+            "relabel_ratio": 1.0,
+            "advantage": "policy",
+            "max_weight": 10.0,
+        },
+        _build_wgcsl,
+    )
+)
+_register(
+    AlgorithmSpec(
+        "am",
+        "AM",
+        {
+            **_COMMON,
+            **_TARGETS,
+            "lr_actor": 1e-3,
+            "lr_critic": 1e-3,
+            "relabel_ratio": 0.5,
+            "goal_chaining": True,
+            "num_random_actions": 10,
+            "conservative_coeff": 1.0,
+        },
+        _build_am,
+        per_task=_AM_TASKS,
+    )
+)
+_register(
+    AlgorithmSpec(
+        "ddpg",
+        "DDPG",
+        {
+            **_COMMON,
+            **_TARGETS,
+            "lr_actor": 1e-3,
+            "lr_critic": 1e-3,
+            "relabel_ratio": 0.5,
+            "action_l2": 1.0,
+        },
+        _build_ddpg,
+        per_task=_DDPG_RATIO,
+    )
+)
+# IQL / CQL: TorchRL's offline sota settings (lr 3e-4, tau 0.005 every update)
+_register(
+    AlgorithmSpec(
+        "iql",
+        "IQL",
+        {
+            **_COMMON,
+            "tau": 0.005,
+            "target_update_every": 1,
+            "lr_actor": 3e-4,
+            "lr_critic": 3e-4,
+            "relabel_ratio": 1.0,
+            "expectile": 0.7,
+            "temperature": 3.0,
+        },
+        _build_iql,
+    )
+)
+_register(
+    AlgorithmSpec(
+        "cql",
+        "CQL",
+        {
+            **_COMMON,
+            "tau": 0.005,
+            "target_update_every": 1,
+            "lr_actor": 3e-4,
+            "lr_critic": 3e-4,
+            "lr_alpha": 3e-4,
+            "relabel_ratio": 1.0,
+            "min_q_weight": 1.0,
+        },
+        _build_cql,
+    )
+)
+
+
+def available_algorithms() -> list[str]:
+    return sorted(ALGORITHMS)
+
+
+def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None) -> dict:
+    """The method's full hyper-parameters for ``task``.
+
+    Order: the method's defaults, overridden by ``params`` (``None`` values
+    mean "default"); options ``params`` leaves unset (or ``None``) take the
+    method's per-task default where it has one. Unknown keys raise.
+    """
+    if name not in ALGORITHMS:
+        raise ValueError(f"Unknown algorithm {name!r}; choose from {available_algorithms()}.")
+    spec = ALGORITHMS[name]
+    given = dict(params or {})
+    given.pop("name", None)
+    unknown = sorted(set(given) - set(spec.defaults))
+    if unknown:
+        raise ValueError(
+            f"Unknown {name} option(s) {unknown}; {name} accepts {sorted(spec.defaults)}."
+        )
+    out = {**spec.defaults, **{k: v for k, v in given.items() if v is not None}}
+    for key, value in spec.per_task.get(task, {}).items():
+        if given.get(key) is None:  # the task default applies unless set explicitly
+            out[key] = value
+    for key in ("gamma",):
+        if not 0.0 < float(out[key]) < 1.0:
+            raise ValueError(f"{name}.{key} must lie in (0, 1), got {out[key]}.")
+    for key, value in out.items():
+        if key.startswith("lr_") and not (isinstance(value, (int, float)) and value > 0):
+            raise ValueError(f"{name}.{key} must be a positive number, got {value!r}.")
+    if out.get("relabel_ratio") is not None and not 0.0 <= float(out["relabel_ratio"]) <= 1.0:
+        raise ValueError(f"{name}.relabel_ratio must lie in [0, 1], got {out['relabel_ratio']}.")
+    if "tau" in out and not 0.0 < float(out["tau"]) <= 1.0:
+        raise ValueError(f"{name}.tau must lie in (0, 1], got {out['tau']}.")
+    if "target_update_every" in out and int(out["target_update_every"]) < 1:
+        raise ValueError(f"{name}.target_update_every must be >= 1.")
+    hidden = out.get("hidden")
+    if not hidden or any(int(h) < 1 for h in hidden):
+        raise ValueError(f"{name}.hidden must be a non-empty list of positive widths.")
+    out["name"] = name
+    return out
+
+
+def build_algorithm(
+    name: str,
+    task: GoalTask,
+    normalizers: tuple[nn.Module, nn.Module],
+    params: Mapping[str, Any] | None = None,
+) -> OfflineAlgorithm:
+    """Build a method by name.
+
+    Args:
+        name: one of :func:`available_algorithms`.
+        task: the task (dims and goal functions).
+        normalizers: ``(observation, goal)`` normalisers, e.g. from
+            :func:`~torchrl_gofar.networks.normalizers_from_dataset`; shared
+            by every network of the method.
+        params: hyper-parameters overriding the defaults (see
+            :data:`ALGORITHMS`); unknown keys raise ``ValueError``.
+
+    Examples:
+        >>> from torchrl_gofar.envs import get_task
+        >>> from torchrl_gofar.networks import InputNormalizer
+        >>> from torchrl_gofar.training import build_algorithm
+        >>> task = get_task("FetchReach")
+        >>> norms = (InputNormalizer(task.obs_dim), InputNormalizer(task.goal_dim))
+        >>> algo = build_algorithm("gcsl", task, norms, {"hidden": [32]})
+        >>> algo.relabel
+        {'strategy': 'future', 'relabel_ratio': 1.0}
+        >>> build_algorithm("ddpg", task, norms, {"hidden": [32]}).relabel["relabel_ratio"]
+        0.2
+    """
+    resolved = resolve_params(name, task.name, params)
+    return ALGORITHMS[name].builder(task, normalizers, resolved)
+
+
+def display_name(name: str) -> str:
+    spec = ALGORITHMS.get(name)
+    return spec.display if spec is not None else name

@@ -1,0 +1,401 @@
+"""The offline training loop behind ``recipes/train.py``: sample, relabel, update, evaluate, checkpoint.
+
+A run directory holds everything about one (algorithm, task, dataset, seed):
+
+* ``config.yaml``: the resolved configuration (every hyper-parameter);
+* ``eval.csv``: one row per evaluation (``update, wall_time_s, episodes`` and
+  the paper's three metrics with their std over episodes);
+* ``final.json``: the final evaluation, dataset path / checksum and timing,
+  written when the run finishes (its presence marks a finished run);
+* ``checkpoints/last.pt``: networks, optimisers, RNG states, logger state;
+* ``logs/``: the TorchRL logger's output (CSV by default).
+
+Resuming (``resume=True``) loads ``checkpoints/last.pt`` and continues; the
+result is identical to an uninterrupted run with the same seed because the
+checkpoint holds every random state the loop consumes and evaluation runs on
+a forked RNG (it never perturbs the training stream).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import random
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from torchrl_gofar.data import HindsightRelabel
+from torchrl_gofar.envs.registry import get_task
+from torchrl_gofar.evaluation import evaluate
+from torchrl_gofar.networks import normalizers_from_dataset
+from torchrl_gofar.training.algorithms import OfflineAlgorithm, build_algorithm
+from torchrl_gofar.training.config import (
+    RESUMABLE_CHANGES,
+    ConfigError,
+    config_differences,
+    resolve_config,
+)
+from torchrl_gofar.training.datasets import prepare_dataset
+
+__all__ = ["EVAL_COLUMNS", "RunError", "Trainer", "train"]
+
+EVAL_COLUMNS = (
+    "update",
+    "wall_time_s",
+    "episodes",
+    "discounted_return",
+    "discounted_return_std",
+    "final_distance",
+    "final_distance_std",
+    "success_rate",
+    "success_rate_std",
+)
+METRICS = ("discounted_return", "final_distance", "success_rate")
+CHECKPOINT = Path("checkpoints") / "last.pt"
+
+
+class RunError(RuntimeError):
+    """The run directory is in a state the request cannot continue from."""
+
+
+def _dump_yaml(data: Mapping, path: Path) -> None:
+    import yaml
+
+    _atomic_write_text(path, yaml.safe_dump(dict(data), sort_keys=False))
+
+
+def _load_yaml(path: Path) -> dict:
+    import yaml
+
+    with open(path) as f:
+        return yaml.safe_load(f)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _rng_state() -> dict[str, Any]:
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002 (third-party code may use the legacy global RNG)
+        "python": random.getstate(),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _check_logger_backend(backend: str) -> None:
+    needs = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend)
+    if needs is not None:
+        import importlib.util
+
+        if importlib.util.find_spec(needs) is None:
+            raise ConfigError(
+                f"log.backend={backend} needs the {needs!r} package "
+                f"(pip install {needs}, or pip install 'torchrl-gofar[loggers]'); "
+                "log.backend=csv needs nothing."
+            )
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)  # noqa: NPY002
+    random.seed(seed)
+
+
+class Trainer:
+    """One offline training run, from a resolved config.
+
+    Most users call :func:`train`; the class exposes the pieces (``dataset``,
+    ``algorithm``, ``replay_buffer``, :meth:`evaluate`, :meth:`save_checkpoint`)
+    for scripts and benchmarks that need them.
+    """
+
+    def __init__(self, config: Mapping[str, Any] | None = None, *, log: Callable = print) -> None:
+        self.cfg = resolve_config(config)
+        self.log = log
+        cfg = self.cfg
+        self.run_dir = Path(cfg["run_dir"])
+        _check_logger_backend(cfg["log"]["backend"])
+        self._check_run_dir()
+        if cfg["num_threads"] is not None:
+            torch.set_num_threads(cfg["num_threads"])
+        self.device = torch.device(cfg["device"])
+        self.task = get_task(cfg["task"]["name"])
+        self.dataset = prepare_dataset(cfg, log=log)
+        _seed_everything(cfg["seed"])
+        norms = normalizers_from_dataset(self.dataset)
+        self.algorithm: OfflineAlgorithm = build_algorithm(
+            cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
+        ).to(self.device)
+        relabel = HindsightRelabel.from_dataset(self.dataset, **self.algorithm.relabel)
+        self.replay_buffer = self.dataset.to_replay_buffer(
+            cfg["batch_size"], transforms=[relabel], device=self.device
+        )
+        self.update_count = 0
+        self.wall_time = 0.0
+        self.logger = None
+        self._logger_state = None
+        self.eval_rows: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------ run dir
+    def _check_run_dir(self) -> None:
+        cfg, run_dir = self.cfg, self.run_dir
+        saved = run_dir / "config.yaml"
+        if not saved.exists():  # a new run (resume=true on a new directory starts one)
+            return
+        if not cfg["resume"]:
+            raise RunError(
+                f"run directory {str(run_dir)!r} already holds a run: pass resume=true to "
+                "continue it, or choose another run_dir."
+            )
+        old = _load_yaml(saved)
+        diffs = [d for d in config_differences(old, cfg) if not d.startswith(RESUMABLE_CHANGES)]
+        if diffs:
+            raise ConfigError(
+                f"cannot resume {run_dir}: the config differs in {diffs} (only "
+                f"{list(RESUMABLE_CHANGES)} may change on resume)."
+            )
+
+    def _open_logger(self) -> None:
+        backend = self.cfg["log"]["backend"]
+        if backend == "none":
+            return
+        from torchrl.record.loggers import get_logger
+
+        kwargs = {}
+        if backend == "wandb":
+            kwargs["wandb_kwargs"] = {"project": self.cfg["log"]["project"], "config": self.cfg}
+        self.logger = get_logger(
+            backend,
+            logger_name=str(self.run_dir),
+            experiment_name="logs",
+            state_dict=self._logger_state,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self) -> Path:
+        path = self.run_dir / CHECKPOINT
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state = {
+            "update": self.update_count,
+            "wall_time_s": self.wall_time,
+            "algorithm": self.algorithm.training_state(),
+            "rng": _rng_state(),
+            "eval_rows": len(self.eval_rows),
+            "config": self.cfg,
+        }
+        if self.logger is not None and hasattr(self.logger, "state_dict"):
+            try:
+                state["logger"] = self.logger.state_dict()
+            except NotImplementedError:
+                pass
+        tmp = path.with_name(f".{path.name}.tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, path)  # a crash mid-save leaves the previous checkpoint intact
+        return path
+
+    def load_checkpoint(self) -> bool:
+        path = self.run_dir / CHECKPOINT
+        if not path.exists():
+            return False
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        self.algorithm.load_training_state(state["algorithm"])
+        _set_rng_state(state["rng"])
+        self.update_count = int(state["update"])
+        self.wall_time = float(state["wall_time_s"])
+        self._logger_state = state.get("logger")
+        self._truncate_eval_csv(int(state["eval_rows"]))
+        return True
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, episodes: int) -> dict[str, float]:
+        e = self.cfg["eval"]
+        # a forked RNG: evaluating never changes what training samples next
+        with torch.random.fork_rng(devices=[]), torch.no_grad():
+            result = evaluate(
+                self.algorithm.policy,
+                self.task.name,
+                episodes=episodes,
+                seed=e["seed"],
+                gamma=self.cfg["algorithm"]["gamma"],
+                num_envs=e["num_envs"],
+                device=self.device,
+            )
+        summary = result.summary()
+        row = {"update": self.update_count, "wall_time_s": round(self.wall_time, 3)}
+        row["episodes"] = episodes
+        for m in METRICS:
+            row[m], row[f"{m}_std"] = summary[m], summary[f"{m}_std"]
+        return row
+
+    def _eval_csv(self) -> Path:
+        return self.run_dir / "eval.csv"
+
+    def _append_eval(self, row: Mapping[str, Any]) -> None:
+        self.eval_rows.append(dict(row))
+        path = self._eval_csv()
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerow({k: row[k] for k in EVAL_COLUMNS})
+
+    def _truncate_eval_csv(self, keep: int) -> None:
+        # rows written after the checkpoint are redone by the resumed run
+        path = self._eval_csv()
+        if not path.exists():
+            return
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))[:keep]
+        self.eval_rows = [
+            {k: (float(v) if k not in ("update", "episodes") else int(v)) for k, v in r.items()}
+            for r in rows
+        ]
+        text = ",".join(EVAL_COLUMNS) + "\n"
+        text += "".join(",".join(r[k] for k in EVAL_COLUMNS) + "\n" for r in rows)
+        _atomic_write_text(path, text)
+
+    def _log_scalars(self, prefix: str, values: Mapping[str, float]) -> None:
+        if self.logger is None:
+            return
+        for k, v in values.items():
+            self.logger.log_scalar(f"{prefix}/{k}", float(v), step=self.update_count)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> dict[str, Any]:
+        cfg = self.cfg
+        final_path = self.run_dir / "final.json"
+        resumed = cfg["resume"] and self.load_checkpoint()
+        if resumed and final_path.exists():
+            final = json.loads(final_path.read_text())
+            if final["updates"] == cfg["updates"]:
+                self.log(f"{self.run_dir} already finished ({cfg['updates']} updates).")
+                return final
+            final_path.unlink()  # extending a finished run
+        if self.update_count > cfg["updates"]:
+            raise RunError(
+                f"the checkpoint in {self.run_dir} is at update {self.update_count}, past "
+                f"updates={cfg['updates']}."
+            )
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        _dump_yaml(cfg, self.run_dir / "config.yaml")
+        self._open_logger()
+        if resumed:
+            self.log(f"resumed {self.run_dir} at update {self.update_count}")
+
+        e, ckpt_every, log_every = cfg["eval"], cfg["checkpoint"]["every"], cfg["log"]["every"]
+        last_eval: dict[str, Any] | None = None
+        bar = tqdm(
+            total=cfg["updates"],
+            initial=self.update_count,
+            disable=not cfg["progress"],
+            desc=f"{cfg['algorithm']['name']} {self.task.name} seed {cfg['seed']}",
+            unit="upd",
+            dynamic_ncols=True,
+        )
+        stats: dict[str, torch.Tensor] = {}
+        window_start, window_updates = time.perf_counter(), 0
+        try:
+            while self.update_count < cfg["updates"]:
+                t0 = time.perf_counter()
+                batch = self.replay_buffer.sample()
+                stats = self.algorithm.update(batch, self.update_count)
+                self.update_count += 1
+                self.wall_time += time.perf_counter() - t0
+                window_updates += 1
+                bar.update(1)
+                k = self.update_count
+                if k % log_every == 0:
+                    elapsed = time.perf_counter() - window_start
+                    values = {key: float(v) for key, v in stats.items()}  # one sync per window
+                    values["updates_per_s"] = window_updates / max(elapsed, 1e-9)
+                    self._log_scalars("train", values)
+                    window_start, window_updates = time.perf_counter(), 0
+                    if last_eval is None:
+                        bar.set_postfix(loss=_short(values))
+                if k % e["every"] == 0 and k < cfg["updates"]:
+                    last_eval = self.evaluate(e["episodes"])
+                    self._append_eval(last_eval)
+                    self._log_scalars("eval", {m: last_eval[m] for m in METRICS})
+                    bar.set_postfix(success=f"{last_eval['success_rate']:.2f}")
+                if k % ckpt_every == 0 and k < cfg["updates"]:
+                    self.save_checkpoint()
+        finally:
+            bar.close()
+
+        last = self.eval_rows[-1] if self.eval_rows else None
+        if last and last["update"] == self.update_count and last["episodes"] == e["final_episodes"]:
+            final_eval = last  # finished before an interruption; do not evaluate twice
+        else:
+            final_eval = self.evaluate(e["final_episodes"])
+            self._append_eval(final_eval)
+            self._log_scalars("eval", {m: final_eval[m] for m in METRICS})
+            self.save_checkpoint()
+        final = {
+            "task": self.task.name,
+            "algorithm": cfg["algorithm"]["name"],
+            "seed": cfg["seed"],
+            "updates": self.update_count,
+            "episodes": final_eval["episodes"],
+            "wall_time_s": round(self.wall_time, 3),
+            "dataset": {
+                "path": str(self.dataset.path) if self.dataset.path else None,
+                "sha256": self.dataset.checksum,
+                "transitions": self.dataset.num_transitions,
+                "episodes": self.dataset.num_episodes,
+            },
+            "metrics": {k: final_eval[k] for k in EVAL_COLUMNS[3:]},
+            "machine": {
+                "platform": platform.platform(),
+                "processor": platform.processor() or platform.machine(),
+                "cpu_count": os.cpu_count(),
+                "torch_threads": torch.get_num_threads(),
+                "torch": torch.__version__,
+                "device": str(self.device),
+            },
+        }
+        _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
+        return final
+
+
+def _short(values: Mapping[str, float]) -> str:
+    losses = [v for k, v in values.items() if k.startswith("loss_")]
+    return f"{sum(losses):.3g}" if losses else ""
+
+
+def train(config: Mapping[str, Any] | None = None, *, log: Callable = print) -> dict[str, Any]:
+    """Train one run (see :mod:`torchrl_gofar.training.trainer`); returns ``final.json``'s content.
+
+    Args:
+        config: overrides of :data:`~torchrl_gofar.training.DEFAULT_CONFIG`
+            (nested mapping); e.g. ``{"algorithm": {"name": "wgcsl"},
+            "task": {"name": "FetchPush"}, "dataset": {"path": "datasets/FetchPush-mix-1M"}}``.
+        log: where progress messages go.
+    """
+    return Trainer(config, log=log).run()
