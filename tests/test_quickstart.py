@@ -1,4 +1,4 @@
-"""Smoke test of the README's main job (a few updates on tiny data)."""
+"""Smoke test of recipes/quickstart.py, the point-mass GoFAR demo (a few updates on tiny data)."""
 
 from __future__ import annotations
 

@@ -84,7 +84,9 @@ def test_train_cli_end_to_end_and_resume(cache, tmp_path):
     assert done.returncode == 0, done.stderr
     assert "GCSL on FetchReach (seed 0, 4 updates" in done.stdout
     assert (run_dir / ".hydra" / "config.yaml").exists()
-    again = _run(args)  # same run_dir without resume=true: refused with one clear line
+    same = _run(args)  # the same finished run: reported, not retrained
+    assert same.returncode == 0 and "already finished" in same.stdout
+    again = _run([*args, "seed=1"])  # another run in the same run_dir: one clear line
     assert again.returncode != 0
     assert "already holds a run: pass resume=true" in again.stderr
     assert "Traceback" not in again.stderr

@@ -126,8 +126,11 @@ def test_resume_from_a_mid_run_checkpoint(cache, tmp_path):
 def test_finished_run_resumes_as_a_no_op_and_refuses_overwrite(cache, tmp_path):
     cfg = tiny(cache, tmp_path / "run")
     first = train(cfg, log=lambda *_: None)
+    messages = []
+    assert train(cfg, log=messages.append) == first  # the same finished run is reported
+    assert "already finished" in messages[0]
     with pytest.raises(RunError, match="resume=true"):
-        train(cfg, log=lambda *_: None)
+        train({**cfg, "seed": 1}, log=lambda *_: None)  # another run in the same directory
     messages = []
     again = train({**cfg, "resume": True}, log=messages.append)
     assert again == first and "already finished" in messages[0]

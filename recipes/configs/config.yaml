@@ -18,7 +18,7 @@ num_threads: null          # null: torch's default (all cores)
 dataset:
   path: null               # an EpisodicDataset directory (recipes/collect.py); null: collect + cache
   composition: null        # random | mixture; null: the task's (G.3)
-  transitions: 100000      # size of a self-collected dataset (the paper's are 1M, G.3)
+  transitions: 300000      # size of a self-collected dataset (the paper's are 1M, G.3)
   seed: 0                  # collection seed of a self-collected dataset
   cache_dir: null          # null: $TORCHRL_GOFAR_CACHE or ~/.cache/torchrl_gofar/datasets
   workers: null            # collection processes; null: all cores

@@ -429,11 +429,20 @@ class GoalDiscriminatorLoss(LossModule):
                 self.discriminator_network, inputs, logits_key, n, hint
             ).sum()
 
-        # torch.func.grad rather than autograd.grad(create_graph=True): the
-        # input-gradient is then an ordinary differentiable function of the
-        # parameters, which torch.compile can trace (aot_autograd does not
-        # support double backward through a compiled graph).
-        grads = torch.func.grad(summed_logits, argnums=(0, 1))(x_ag, goal)
+        if torch.compiler.is_compiling():
+            # torch.func.grad: the input-gradient is an ordinary differentiable
+            # function of the parameters, which torch.compile can trace
+            # (aot_autograd does not support double backward through a graph)
+            grads = torch.func.grad(summed_logits, argnums=(0, 1))(x_ag, goal)
+        else:
+            # eager: autograd.grad(create_graph=True) is ~30% faster on CPU
+            # (under no_grad the penalty is still computed, just not differentiable)
+            create_graph = torch.is_grad_enabled()
+            with torch.enable_grad():
+                inputs = (x_ag.detach().requires_grad_(), goal.detach().requires_grad_())
+                grads = torch.autograd.grad(
+                    summed_logits(*inputs), inputs, create_graph=create_graph
+                )
         grad = torch.cat(grads, -1)
         if self.gradient_penalty_target == 0.0:
             return grad.pow(2).sum(-1)

@@ -44,7 +44,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "dataset": {
         "path": None,
         "composition": None,
-        "transitions": 100_000,
+        "transitions": 300_000,
         "seed": 0,
         "cache_dir": None,
         "workers": None,

@@ -167,12 +167,16 @@ class Trainer:
         saved = run_dir / "config.yaml"
         if not saved.exists():  # a new run (resume=true on a new directory starts one)
             return
+        old = _load_yaml(saved)
         if not cfg["resume"]:
+            same = not [d for d in config_differences(old, cfg) if d not in ("resume", "progress")]
+            if same and (run_dir / "final.json").exists():
+                cfg["resume"] = True  # the same finished run: report it instead of retraining
+                return
             raise RunError(
                 f"run directory {str(run_dir)!r} already holds a run: pass resume=true to "
                 "continue it, or choose another run_dir."
             )
-        old = _load_yaml(saved)
         diffs = [d for d in config_differences(old, cfg) if not d.startswith(RESUMABLE_CHANGES)]
         if diffs:
             raise ConfigError(
