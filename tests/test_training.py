@@ -252,3 +252,8 @@ def test_optional_logger_backend_missing_is_a_clear_error(cache, tmp_path):
     with pytest.raises(ConfigError, match="pip install tensorboard"):
         train(cfg, log=lambda *_: None)
     assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
+def test_compiled_losses_train(cache, tmp_path):
+    final = train(tiny(cache, tmp_path / "run", "gofar", compile=True), log=lambda *_: None)
+    assert final["updates"] == 6 and 0.0 <= final["metrics"]["success_rate"] <= 1.0

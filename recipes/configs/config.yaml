@@ -14,6 +14,7 @@ updates: 10000
 batch_size: 512
 device: cpu
 num_threads: null          # null: torch's default (all cores)
+compile: false             # torch.compile the losses (GoFAR: +32% updates/s on 2 cores, docs/results.md)
 
 dataset:
   path: null               # an EpisodicDataset directory (recipes/collect.py); null: collect + cache

@@ -41,6 +41,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "batch_size": 512,
     "device": "cpu",
     "num_threads": None,
+    "compile": False,
     "dataset": {
         "path": None,
         "composition": None,
@@ -162,7 +163,7 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     cfg["task"] = {"name": get_task(task_name).name, "composition": composition}
     if cfg["run_dir"] is None:
         cfg["run_dir"] = f"runs/{task_name}/{name}/seed{cfg['seed']}"
-    for key in ("resume", "progress"):
+    for key in ("resume", "progress", "compile"):
         if not isinstance(cfg[key], bool):
             raise ConfigError(f"{key} must be true or false, got {cfg[key]!r}.")
     return cfg

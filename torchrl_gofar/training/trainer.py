@@ -151,6 +151,13 @@ class Trainer:
         self.algorithm: OfflineAlgorithm = build_algorithm(
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)
+        if cfg["compile"]:
+            # the losses' forward passes (benchmarks/training_throughput.py: +8% on
+            # one thread, +32% on two for GoFAR); compilation takes 10-20 s
+            self.algorithm.loss.forward = torch.compile(self.algorithm.loss.forward)
+            if self.algorithm.discriminator_loss is not None:
+                disc = self.algorithm.discriminator_loss
+                disc.forward = torch.compile(disc.forward)
         relabel = HindsightRelabel.from_dataset(self.dataset, **self.algorithm.relabel)
         self.replay_buffer = self.dataset.to_replay_buffer(
             cfg["batch_size"], transforms=[relabel], device=self.device
