@@ -30,7 +30,8 @@ from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
 
 __all__ = ["EvaluationResult", "evaluate"]
 
-_METRICS = ("discounted_return", "final_distance", "success_rate")
+#: the paper's three metrics (tables 4-6), in its order
+METRICS = ("discounted_return", "final_distance", "success_rate")
 
 
 @dataclass
@@ -67,7 +68,7 @@ class EvaluationResult:
 
     def __str__(self) -> str:
         s = self.summary()
-        cells = ", ".join(f"{m} {s[m]:.3f} ± {s[m + '_std']:.3f}" for m in _METRICS)
+        cells = ", ".join(f"{m} {s[m]:.3f} ± {s[m + '_std']:.3f}" for m in METRICS)
         return f"{self.task} ({self.episodes} episodes, gamma={self.gamma}): {cells}"
 
 

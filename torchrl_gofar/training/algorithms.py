@@ -203,12 +203,35 @@ def _nets(task: GoalTask, norms, params, *, probabilistic: bool = False):
     return actor, kw, dims
 
 
-def _params_of(module: nn.Module) -> list[nn.Parameter]:
-    return [p for p in module.parameters() if p.requires_grad]
-
-
 def _loss_params(loss: LossModule, prefix: str) -> list[nn.Parameter]:
     return [p for n, p in loss.named_parameters() if n.startswith(prefix) and p.requires_grad]
+
+
+def _assemble(
+    params: Mapping[str, Any],
+    loss: LossModule,
+    actor: TensorDictModuleBase,
+    critics: tuple[str, ...] = (),
+    *,
+    relabel: Mapping[str, Any] | None = None,
+    targets: bool = True,
+    extra_groups: tuple[tuple[list[nn.Parameter], float], ...] = (),
+    **kwargs,
+) -> OfflineAlgorithm:
+    """The ``OfflineAlgorithm`` of a loss whose networks are ``actor_network`` and
+    ``<critic>_network`` for each name in ``critics`` (trained at ``lr_critic``)."""
+    groups = [(_loss_params(loss, "actor_network_params"), params["lr_actor"])]
+    groups += [(_loss_params(loss, f"{c}_network_params"), params["lr_critic"]) for c in critics]
+    return OfflineAlgorithm(
+        params["name"],
+        loss,
+        actor,
+        groups + list(extra_groups),
+        relabel if relabel is not None else relabel_options(params["relabel_ratio"]),
+        target_tau=params["tau"] if targets else None,
+        target_update_every=params.get("target_update_every", 1),
+        **kwargs,
+    )
 
 
 def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
@@ -233,20 +256,16 @@ def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
         disc = make_goal_discriminator(task.goal_dim, hidden=tuple(params["discriminator_hidden"]))
         disc_loss = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=params["gradient_penalty"])
         reward = GoalDiscriminatorReward(disc)
-    return OfflineAlgorithm(
-        params["name"],
+    return _assemble(
+        params,
         loss,
         actor,
-        [
-            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
-            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
-        ],
-        variant["relabel"],
+        ("value",),
+        relabel=variant["relabel"],
+        targets=params["delay_value"],
         discriminator_loss=disc_loss,
         reward=reward,
         discriminator_lr=params["lr_discriminator"],
-        target_tau=params["tau"] if params["delay_value"] else None,
-        target_update_every=params["target_update_every"],
     )
 
 
@@ -254,14 +273,7 @@ def _build_gcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
     from torchrl_gofar.objectives import GCSLLoss
 
     actor, _, _ = _nets(task, norms, params, probabilistic=params["probabilistic"])
-    loss = GCSLLoss(actor)
-    return OfflineAlgorithm(
-        params["name"],
-        loss,
-        actor,
-        [(_loss_params(loss, "actor_network_params"), params["lr_actor"])],
-        relabel_options(params["relabel_ratio"]),
-    )
+    return _assemble(params, GCSLLoss(actor), actor, targets=False)
 
 
 def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
@@ -271,18 +283,7 @@ def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
     loss = WGCSLLoss(actor, qvalue, advantage=params["advantage"], max_weight=params["max_weight"])
     loss.make_value_estimator(gamma=params["gamma"])
-    return OfflineAlgorithm(
-        params["name"],
-        loss,
-        actor,
-        [
-            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
-            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
-        ],
-        relabel_options(params["relabel_ratio"]),
-        target_tau=params["tau"],
-        target_update_every=params["target_update_every"],
-    )
+    return _assemble(params, loss, actor, ("qvalue",))
 
 
 def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
@@ -299,18 +300,8 @@ def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgori
         goal_chaining=chaining,
     )
     loss.make_value_estimator(gamma=params["gamma"])
-    return OfflineAlgorithm(
-        params["name"],
-        loss,
-        actor,
-        [
-            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
-            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
-        ],
-        relabel_options(params["relabel_ratio"], goal_chaining=chaining),
-        target_tau=params["tau"],
-        target_update_every=params["target_update_every"],
-    )
+    relabel = relabel_options(params["relabel_ratio"], goal_chaining=chaining)
+    return _assemble(params, loss, actor, ("qvalue",), relabel=relabel)
 
 
 def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
@@ -319,18 +310,7 @@ def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
     loss = make_ddpg_her_loss(actor, qvalue, gamma=params["gamma"], action_l2=params["action_l2"])
-    return OfflineAlgorithm(
-        params["name"],
-        loss,
-        actor,
-        [
-            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
-            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
-        ],
-        relabel_options(params["relabel_ratio"]),
-        target_tau=params["tau"],
-        target_update_every=params["target_update_every"],
-    )
+    return _assemble(params, loss, actor, ("value",))
 
 
 def _build_iql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
@@ -347,28 +327,16 @@ def _build_iql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgor
         expectile=params["expectile"],
         temperature=params["temperature"],
     )
-    return OfflineAlgorithm(
-        params["name"],
-        loss,
-        actor,
-        [
-            (_loss_params(loss, "actor_network_params"), params["lr_actor"]),
-            (_loss_params(loss, "qvalue_network_params"), params["lr_critic"]),
-            (_loss_params(loss, "value_network_params"), params["lr_critic"]),
-        ],
-        relabel_options(params["relabel_ratio"]),
-        target_tau=params["tau"],
-        target_update_every=params["target_update_every"],
-    )
+    return _assemble(params, loss, actor, ("qvalue", "value"))
 
 
 def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
+    from torchrl.data import Bounded
+
     from torchrl_gofar.objectives import make_cql_loss
 
     actor, kw, dims = _nets(task, norms, params, probabilistic=True)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
-    from torchrl.data import Bounded
-
     loss = make_cql_loss(
         actor,
         qvalue,
@@ -377,18 +345,13 @@ def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgor
         # the spec sets the random actions' range and the entropy target (-action_dim)
         action_spec=Bounded(-1.0, 1.0, shape=(task.action_dim,)),
     )
-    actor_p = _loss_params(loss, "actor_network_params")
-    q_p = _loss_params(loss, "qvalue_network_params")
-    taken = {id(p) for p in actor_p + q_p}
-    rest = [p for p in loss.parameters() if p.requires_grad and id(p) not in taken]  # log_alpha
-    return OfflineAlgorithm(
-        params["name"],
+    alpha = [p for n, p in loss.named_parameters() if "alpha" in n and p.requires_grad]
+    return _assemble(
+        params,
         loss,
         actor,
-        [(actor_p, params["lr_actor"]), (q_p, params["lr_critic"]), (rest, params["lr_alpha"])],
-        relabel_options(params["relabel_ratio"]),
-        target_tau=params["tau"],
-        target_update_every=params["target_update_every"],
+        ("qvalue",),
+        extra_groups=((alpha, params["lr_alpha"]),),
         # the behaviour-cloning warm-up term replaces loss_actor only when asked for
         exclude_terms=("loss_actor_bc",),
     )
@@ -435,14 +398,6 @@ for _variant, _display in [
     _register(AlgorithmSpec(_variant, _display, {**_GOFAR, "variant": _variant}, _build_gofar))
 _register(
     AlgorithmSpec(
-        "gcsl",
-        "GCSL",
-        {**_COMMON, "lr_actor": 5e-4, "relabel_ratio": 1.0, "probabilistic": False},
-        _build_gcsl,
-    )
-)
-_register(
-    AlgorithmSpec(
         "wgcsl",
         "WGCSL",
         {
@@ -455,6 +410,14 @@ _register(
             "max_weight": 10.0,
         },
         _build_wgcsl,
+    )
+)
+_register(
+    AlgorithmSpec(
+        "gcsl",
+        "GCSL",
+        {**_COMMON, "lr_actor": 5e-4, "relabel_ratio": 1.0, "probabilistic": False},
+        _build_gcsl,
     )
 )
 _register(
@@ -553,9 +516,8 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     for key, value in spec.per_task.get(task, {}).items():
         if given.get(key) is None:  # the task default applies unless set explicitly
             out[key] = value
-    for key in ("gamma",):
-        if not 0.0 < float(out[key]) < 1.0:
-            raise ValueError(f"{name}.{key} must lie in (0, 1), got {out[key]}.")
+    if not 0.0 < float(out["gamma"]) < 1.0:
+        raise ValueError(f"{name}.gamma must lie in (0, 1), got {out['gamma']}.")
     for key, value in out.items():
         if key.startswith("lr_") and not (isinstance(value, (int, float)) and value > 0):
             raise ValueError(f"{name}.{key} must be a positive number, got {value!r}.")
@@ -606,5 +568,10 @@ def build_algorithm(
 
 
 def display_name(name: str) -> str:
+    """The table name of an algorithm (the paper's where it has one).
+
+    >>> display_name("gofar_her"), display_name("my_method")
+    ('GoFAR (HER)', 'my_method')
+    """
     spec = ALGORITHMS.get(name)
     return spec.display if spec is not None else name

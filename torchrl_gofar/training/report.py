@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from torchrl_gofar.evaluation import METRICS
+from torchrl_gofar.training.algorithms import ALGORITHMS, display_name
 from torchrl_gofar.training.paper_results import (
     BEST_HER_RATE,
     PAPER_CITATION,
@@ -70,7 +72,6 @@ __all__ = [
     "summarize",
 ]
 
-METRICS: tuple[str, ...] = ("discounted_return", "final_distance", "success_rate")
 HIGHER_IS_BETTER: dict[str, bool] = {
     "discounted_return": True,
     "final_distance": False,
@@ -83,18 +84,8 @@ METRIC_TITLES: dict[str, str] = {
     "success_rate": "Success rate",
 }
 
-ALGORITHM_ORDER: tuple[str, ...] = (
-    "gofar",
-    "gofar_her",
-    "gofar_binary",
-    "gofar_kl",
-    "wgcsl",
-    "gcsl",
-    "am",
-    "ddpg",
-    "iql",
-    "cql",
-)
+#: table column order: the registry's (the paper's methods first, in its order)
+ALGORITHM_ORDER: tuple[str, ...] = tuple(ALGORITHMS)
 TASK_ORDER: tuple[str, ...] = (
     "FetchReach",
     "FetchPush",
@@ -103,18 +94,7 @@ TASK_ORDER: tuple[str, ...] = (
     "HandReach",
     "DClawTurn",
 )
-DISPLAY_NAMES: dict[str, str] = {
-    "gofar": "GoFAR",
-    "gofar_her": "GoFAR (HER)",
-    "gofar_binary": "GoFAR (Binary)",
-    "gofar_kl": "GoFAR (KL)",
-    "wgcsl": "WGCSL",
-    "gcsl": "GCSL",
-    "am": "AM",
-    "ddpg": "DDPG",
-    "iql": "IQL",
-    "cql": "CQL",
-}
+DISPLAY_NAMES: dict[str, str] = {name: spec.display for name, spec in ALGORITHMS.items()}
 
 _TIE_TOL = 1e-12
 _MISSING = "—"
@@ -126,15 +106,6 @@ _RUN_LAYOUT = (
 
 # ---------------------------------------------------------------------------
 # ordering and formatting
-
-
-def display_name(algorithm: str) -> str:
-    """The table name of an algorithm (the paper's where it has one).
-
-    >>> display_name("gofar_her"), display_name("my_method")
-    ('GoFAR (HER)', 'my_method')
-    """
-    return DISPLAY_NAMES.get(algorithm, algorithm)
 
 
 def _order(names: Iterable[str], canonical: Sequence[str]) -> list[str]:

@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
-from torchrl_gofar.evaluation import evaluate
+from torchrl_gofar.evaluation import METRICS, evaluate
 from torchrl_gofar.networks import normalizers_from_dataset
 from torchrl_gofar.training.algorithms import OfflineAlgorithm, build_algorithm
 from torchrl_gofar.training.config import (
@@ -51,14 +51,8 @@ EVAL_COLUMNS = (
     "update",
     "wall_time_s",
     "episodes",
-    "discounted_return",
-    "discounted_return_std",
-    "final_distance",
-    "final_distance_std",
-    "success_rate",
-    "success_rate_std",
+    *(column for m in METRICS for column in (m, f"{m}_std")),
 )
-METRICS = ("discounted_return", "final_distance", "success_rate")
 CHECKPOINT = Path("checkpoints") / "last.pt"
 
 
