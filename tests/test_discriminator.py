@@ -522,3 +522,35 @@ def test_learned_reward_prefers_reached_goals():
     ranks_r = r_data.argsort().argsort().float()
     spearman = torch.corrcoef(torch.stack([ranks_d, ranks_r]))[0, 1]
     assert spearman < -0.7, spearman
+
+
+def test_input_normalizer_puts_loss_penalty_and_reward_in_normalised_space():
+    """Linear D: the penalty is lambda (||w|| - 1)^2 on normalised inputs, not (||w / std|| - 1)^2."""
+    from torchrl_gofar.networks import InputNormalizer
+
+    w = torch.tensor([0.3, -0.2, 0.1, 0.5, 0.4, -0.6])
+    mean, std = torch.tensor([0.5, -0.2, 0.4]), torch.tensor([0.1, 0.05, 0.01])
+    norm = InputNormalizer(GOAL_DIM, mean=mean, std=std)
+    disc = _linear_discriminator(w, 0.2)
+    loss = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=0.5, input_normalizer=norm)
+    gen = torch.Generator().manual_seed(0)
+    # raw goals a few std from the mean (inside the clip range)
+    data = TensorDict(
+        {
+            "achieved_goal": mean + std * torch.randn(16, GOAL_DIM, generator=gen),
+            "desired_goal": mean + std * torch.randn(16, GOAL_DIM, generator=gen),
+        },
+        [16],
+    )
+    out = loss(data)
+    ag_n, g_n = (data["achieved_goal"] - mean) / std, (data["desired_goal"] - mean) / std
+    pos = torch.cat([g_n, g_n], -1) @ w + 0.2
+    neg = torch.cat([ag_n, g_n], -1) @ w + 0.2
+    bce = torch.nn.functional.softplus(-pos).mean() + torch.nn.functional.softplus(neg).mean()
+    torch.testing.assert_close(out["loss_discriminator"], bce)
+    torch.testing.assert_close(out["loss_gradient_penalty"], 0.5 * (w.norm() - 1) ** 2)
+    reward = GoalDiscriminatorReward(disc, input_normalizer=norm)(data.clone())["next", "reward"]
+    torch.testing.assert_close(reward.squeeze(-1), neg)
+    # without the normaliser the same network sees metres
+    raw = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=0.5)(data)
+    assert not torch.allclose(raw["loss_discriminator"], out["loss_discriminator"])

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from torchrl_gofar.divergences import _REGISTRY
+from torchrl_gofar.envs.registry import _TASKS
 
 DOCS = sorted((Path(__file__).resolve().parents[1] / "docs").rglob("*.md"))
 PAGES = [p for p in DOCS if "```python" in p.read_text()]
@@ -16,7 +17,7 @@ PAGES = [p for p in DOCS if "```python" in p.read_text()]
 @pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
 def test_docs_python_blocks_run(page):
     blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
-    registry = dict(_REGISTRY)
+    registry, tasks = dict(_REGISTRY), dict(_TASKS)
     namespace: dict = {"__name__": f"docs_{page.stem}"}
     try:
         for block in blocks:
@@ -24,3 +25,5 @@ def test_docs_python_blocks_run(page):
     finally:
         _REGISTRY.clear()
         _REGISTRY.update(registry)
+        _TASKS.clear()  # pages may register example tasks
+        _TASKS.update(tasks)

@@ -375,3 +375,52 @@ def test_gofar_learns_goal_directed_actions_on_a_1d_point_mass():
     right_direction = (torch.sign(act) == torch.sign(gs - xs))[keep].float().mean()
     assert right_direction > 0.9, f"only {right_direction:.2%} of actions point to the goal"
     assert act[keep].abs().mean() > 0.3  # not the ~0 of behaviour cloning
+
+
+def test_dual_scale_and_action_reduction_against_hand_formula():
+    """The public code's form: (1-gamma) E[V0] + E[(y+1)^2], mean over action dims."""
+    loss = make_loss(dual_scale=2.0, action_reduction="mean")
+    td = make_batch(16)
+    out = loss(td.clone())
+    v = linear(loss.value_network, td["observation"], td["desired_goal"])
+    v_next = linear(loss.value_network, td["next", "observation"], td["next", "desired_goal"])
+    v0 = linear(loss.value_network, td["initial", "observation"], td["initial", "desired_goal"])
+    y = td["next", "reward"] + GAMMA * (~td["next", "terminated"]).float() * v_next - v
+    torch.testing.assert_close(out["loss_value"], (1 - GAMMA) * v0.mean() + ((y + 1) ** 2).mean())
+    pred = linear(loss.actor_network, td["observation"], td["desired_goal"])
+    w = (y + 1).clamp(min=0)
+    torch.testing.assert_close(out["loss_actor"], (w * (pred - td["action"]) ** 2).mean())
+
+
+def test_training_diagnostics_outputs():
+    loss = make_loss()
+    td = make_batch(64, seed=3)
+    out = loss(td.clone())
+    v = linear(loss.value_network, td["observation"], td["desired_goal"])
+    v_next = linear(loss.value_network, td["next", "observation"], td["next", "desired_goal"])
+    y = td["next", "reward"] + GAMMA * (~td["next", "terminated"]).float() * v_next - v
+    r_mean = td["next", "reward"].mean()
+    torch.testing.assert_close(out["reward_mean"], r_mean)
+    torch.testing.assert_close(out["value_fixed_point"], (1 + r_mean) / (1 - GAMMA))
+    # numpy's linear-interpolation percentiles, an independent implementation
+    import numpy as np
+
+    q = np.percentile(y.detach().numpy().ravel(), [10, 50, 90])
+    for key, expected in zip(("residual_q10", "residual_q50", "residual_q90"), q, strict=True):
+        assert abs(float(out[key]) - expected) < 1e-5, key
+    assert set(loss.out_keys) <= set(out.keys())
+    # the quantile levels are not saved: old checkpoints still load
+    assert not any("quantile" in k for k in loss.state_dict())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"dual_scale": 0.0}, "dual_scale"),
+        ({"dual_scale": float("nan")}, "dual_scale"),
+        ({"action_reduction": "max"}, "action_reduction"),
+    ],
+)
+def test_bad_options_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GoFARLoss(make_actor(), make_value(), **kwargs)

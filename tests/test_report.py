@@ -465,3 +465,27 @@ def test_cli_end_to_end(runs_root, tmp_path):
         assert f"wrote {out / name}" in proc.stderr
         assert (out / name).stat().st_size > 0
     assert (out / "results.md").read_text() == proc.stdout
+
+
+def test_training_diagnostics_figure(tmp_path):
+    from torchrl_gofar.training.report import load_train_scalars, plot_training_diagnostics
+
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    gofar = [write_run(tmp_path, "FetchPush", "gofar", s, final, finished_evals(final)) for s in (0, 1)]
+    write_run(tmp_path, "FetchPush", "wgcsl", 0, final, finished_evals(final))  # no diagnostics
+    write_run(tmp_path, "FetchReach", "gcsl", 0, final, finished_evals(final))
+    for seed, run in enumerate(gofar):
+        train = run / "logs" / "scalars" / "train"
+        (train / "discriminator").mkdir(parents=True)
+        for name in ("value_mean", "value_fixed_point", "discriminator/logits_positive"):
+            # the CSV logger's layout: "step,value" rows, no header
+            rows = [f"{step},{seed + step / 100}" for step in (100, 200, 300)]
+            (train / f"{name}.csv").write_text("\n".join(rows) + "\n")
+    (gofar[0] / "logs/scalars/train/value_mean.csv").write_text("100,1.0\n200,2.0\n300")  # torn
+    runs = find_runs(tmp_path)
+    scalars = load_train_scalars(next(r for r in runs if r.path == gofar[0]), ["value_mean", "x"])
+    assert list(scalars) == ["value_mean"]
+    np.testing.assert_array_equal(scalars["value_mean"], [[100, 1.0], [200, 2.0]])
+    paths = plot_training_diagnostics(runs, tmp_path / "out")
+    assert [p.name for p in paths] == ["diagnostics_FetchPush.png"]  # FetchReach: no GoFAR logs
+    assert paths[0].stat().st_size > 10_000

@@ -257,3 +257,12 @@ def test_optional_logger_backend_missing_is_a_clear_error(cache, tmp_path):
 def test_compiled_losses_train(cache, tmp_path):
     final = train(tiny(cache, tmp_path / "run", "gofar", compile=True), log=lambda *_: None)
     assert final["updates"] == 6 and 0.0 <= final["metrics"]["success_rate"] <= 1.0
+
+
+def test_gofar_trainer_normalises_discriminator_inputs_with_desired_goal_statistics(cache, tmp_path):
+    trainer = Trainer(tiny(cache, tmp_path / "run"), log=lambda *_: None)
+    desired = trainer.dataset.data["desired_goal"].reshape(-1, trainer.task.goal_dim)
+    norm = trainer.algorithm.discriminator_loss.input_normalizer
+    assert norm is trainer.algorithm.reward.input_normalizer
+    torch.testing.assert_close(norm.mean, desired.mean(0))
+    assert trainer.algorithm.loss.dual_scale == 2.0  # the public code's (y+1)^2

@@ -45,6 +45,7 @@ __all__ = [
     "make_qvalue",
     "make_value",
     "normalizers_from_dataset",
+    "xavier_init_",
 ]
 
 #: public GoFAR / WGCSL code: 3 hidden layers of 256 units (ReLU)
@@ -144,29 +145,79 @@ class InputNormalizer(nn.Module):
         return f"dim={self.dim}, clip={self.clip}, eps={self.eps}"
 
 
+GOAL_STATISTICS = ("all", "desired")
+
+
 def normalizers_from_dataset(
-    dataset, *, clip: float = 5.0, eps: float = 0.01
+    dataset, *, clip: float = 5.0, eps: float = 0.01, goals: str = "all"
 ) -> tuple[InputNormalizer, InputNormalizer]:
     """``(obs_normalizer, goal_normalizer)`` from an :class:`~torchrl_gofar.data.EpisodicDataset`.
 
-    Observations: ``dataset.data["observation"]``. Goals: the achieved goals
-    (``"achieved_goal"`` and, when present, ``("next", "achieved_goal")``,
-    where relabeled goals come from) together with the ``"desired_goal"``
-    column, so relabeled and commanded goals share one scale.
+    Observations: ``dataset.data["observation"]``. Goals, by ``goals``:
+
+    * ``"all"`` (default): the achieved goals (``"achieved_goal"`` and, when
+      present, ``("next", "achieved_goal")``, where relabeled goals come from)
+      together with the ``"desired_goal"`` column, so relabeled and commanded
+      goals share one scale;
+    * ``"desired"``: the ``"desired_goal"`` column only, which is what the
+      public GoFAR code's goal normaliser converges to (running statistics of
+      the sampled batches' goals; GoFAR does not relabel).
+
     Share the two normalisers between all networks of a method.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_gofar.networks import normalizers_from_dataset
+        >>> data = TensorDict({"observation": torch.zeros(4, 2),
+        ...                    "achieved_goal": torch.zeros(4, 1),
+        ...                    "desired_goal": torch.tensor([[1.0], [3.0], [1.0], [3.0]])}, [4])
+        >>> normalizers_from_dataset(data, goals="desired")[1].mean
+        tensor([2.])
+        >>> normalizers_from_dataset(data)[1].mean
+        tensor([1.])
     """
+    if goals not in GOAL_STATISTICS:
+        raise ValueError(f"goals must be one of {GOAL_STATISTICS}, got {goals!r}.")
     data = dataset.data if hasattr(dataset, "data") else dataset
     obs = data.get("observation")
-    goals = [data.get("achieved_goal"), data.get("desired_goal")]
-    next_ag = data.get(("next", "achieved_goal"), None)
-    if next_ag is not None:
-        goals.insert(1, next_ag)
-    goal_dim = goals[0].shape[-1]
-    goals = torch.cat([g.reshape(-1, goal_dim) for g in goals], 0)
+    desired = data.get("desired_goal")
+    goal_list = [desired]
+    if goals == "all":
+        goal_list = [data.get("achieved_goal"), desired]
+        next_ag = data.get(("next", "achieved_goal"), None)
+        if next_ag is not None:
+            goal_list.insert(1, next_ag)
+    goal_dim = desired.shape[-1]
+    goal_data = torch.cat([g.reshape(-1, goal_dim) for g in goal_list], 0)
     return (
         InputNormalizer.from_data(obs.float(), clip=clip, eps=eps),
-        InputNormalizer.from_data(goals.float(), clip=clip, eps=eps),
+        InputNormalizer.from_data(goal_data.float(), clip=clip, eps=eps),
     )
+
+
+@torch.no_grad()
+def xavier_init_(module: nn.Module) -> nn.Module:
+    """Xavier-uniform weights (gain 1) and zero biases for every ``nn.Linear`` in ``module``.
+
+    The public GoFAR code initialises its actor, critic and value networks
+    this way (``weights_init_`` in ``rl_modules/models.py``); torch's default
+    is Kaiming-uniform with ``a=sqrt(5)``. Returns ``module``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gofar.networks import make_value, xavier_init_
+        >>> value = xavier_init_(make_value(5, 3, hidden=(16,)))
+        >>> all(bool((m.bias == 0).all())
+        ...     for m in value.modules() if isinstance(m, torch.nn.Linear))
+        True
+    """
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight, gain=1.0)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+    return module
 
 
 class GoalNormalizer(TensorDictModuleBase):

@@ -163,6 +163,18 @@ class GoalDiscriminatorLoss(LossModule):
         reduction (str, optional): ``"none"`` | ``"mean"`` | ``"sum"``,
             reduction of the per-pair losses. Diagnostics are always means.
             Defaults to ``"mean"``.
+        input_normalizer (nn.Module, optional): applied to both the achieved
+            goal and the goal before the discriminator, e.g. the goal
+            :class:`~torchrl_gofar.networks.InputNormalizer`. The positives,
+            negatives, interpolates and the gradient penalty then all live in
+            normalised goal space, as in the public GoFAR code. This matters:
+            the penalty pulls ``||grad logit||`` towards 1 *per input unit*, so
+            on raw Fetch goals (metres, spread ~0.1) it caps the logit's range
+            at well under one (measured: a ~0.75-logit span and a
+            success-vs-failure AUC of 0.52 after 150 steps, against a ~6-logit
+            span and AUC 0.999 on normalised inputs). Give the
+            same normaliser to :class:`GoalDiscriminatorReward`. Defaults to
+            ``None`` (the inputs are used as they are).
         device (torch.device, optional): device of the coefficient buffer.
 
     Output entries (a tensordict with empty batch size):
@@ -250,6 +262,7 @@ class GoalDiscriminatorLoss(LossModule):
         gradient_penalty_coeff: float | None = 0.01,
         gradient_penalty_target: float = 1.0,
         reduction: str | None = None,
+        input_normalizer: nn.Module | None = None,
         device: torch.device | str | None = None,
     ) -> None:
         self._in_keys = None
@@ -281,6 +294,7 @@ class GoalDiscriminatorLoss(LossModule):
         )
         self.gradient_penalty_target = float(gradient_penalty_target)
         self.reduction = reduction
+        self.input_normalizer = input_normalizer
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # No value estimator: only refresh the input keys.
@@ -347,6 +361,9 @@ class GoalDiscriminatorLoss(LossModule):
         goal_dim = achieved_goal.shape[-1]
         achieved_goal = achieved_goal.detach().reshape(-1, goal_dim)
         goal = goal.detach().reshape(-1, goal_dim)
+        if self.input_normalizer is not None:
+            achieved_goal = self.input_normalizer(achieved_goal)
+            goal = self.input_normalizer(goal)
         n = achieved_goal.shape[0]
         ag_slot, goal_slot = _discriminator_input_keys(
             self.discriminator_network,
@@ -491,6 +508,9 @@ class GoalDiscriminatorReward(TensorDictModuleBase):
         clip (float or (float | None, float | None), optional): bounds applied
             to the reward; a float ``c`` means ``(-c, c)``. Defaults to
             ``None`` (no clipping).
+        input_normalizer (nn.Module, optional): applied to both inputs before
+            the discriminator; must be the one given to
+            :class:`GoalDiscriminatorLoss`. Defaults to ``None``.
 
     Examples:
         >>> import torch
@@ -522,8 +542,10 @@ class GoalDiscriminatorReward(TensorDictModuleBase):
         reward_key: NestedKey = ("next", "reward"),
         logits_key: NestedKey | None = None,
         clip: float | tuple[float | None, float | None] | None = None,
+        input_normalizer: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        self.input_normalizer = input_normalizer
         if len(discriminator.in_keys) != 2:
             raise ValueError(
                 "The goal discriminator must read exactly two entries, ordered "
@@ -584,13 +606,12 @@ class GoalDiscriminatorReward(TensorDictModuleBase):
             self.discriminator, self.achieved_goal_key, self.desired_goal_key
         )
         n = leading.numel()
-        inputs = TensorDict(
-            {
-                ag_slot: achieved_goal.reshape(n, goal_dim),
-                goal_slot: goal.reshape(n, goal_dim),
-            },
-            batch_size=[n],
-        )
+        achieved_goal = achieved_goal.reshape(n, goal_dim)
+        goal = goal.reshape(n, goal_dim)
+        if self.input_normalizer is not None:
+            achieved_goal = self.input_normalizer(achieved_goal)
+            goal = self.input_normalizer(goal)
+        inputs = TensorDict({ag_slot: achieved_goal, goal_slot: goal}, batch_size=[n])
         logits = _discriminator_logits(
             self.discriminator,
             inputs,

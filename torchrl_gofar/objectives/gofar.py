@@ -11,8 +11,10 @@ density ratio ``d*/d^O = f*'(residual)`` (eq. 34, Algorithm 2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import (
     ProbabilisticTensorDictModule,
@@ -36,6 +38,7 @@ from torchrl_gofar.objectives._common import (
 __all__ = ["GoFARLoss"]
 
 _ACTOR_LOSSES = ("auto", "mse", "nll")
+_ACTION_REDUCTIONS = ("sum", "mean")
 
 
 class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
@@ -46,7 +49,8 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
 
     With the residual :math:`y = R + \gamma (1 - \text{terminated}) V(s'; g) - V(s; g)`:
 
-    * ``loss_value`` :math:`= (1-\gamma)\,\mathbb{E}[V(s_0; g)] + \mathbb{E}[f_\star(y)]`
+    * ``loss_value`` :math:`= (1-\gamma)\,\mathbb{E}[V(s_0; g)] + c\,\mathbb{E}[f_\star(y)]`
+      (:math:`c` = ``dual_scale``, 1 by default)
       (for KL with ``normalized=True``: :math:`\log \mathbb{E}[e^{y}]`, eq. 47);
     * ``loss_actor`` :math:`= \mathbb{E}[w\, \ell(\pi, a)]` with the detached
       weight :math:`w = f_\star'(y)` (the density ratio :math:`d^*/d^O`) and
@@ -84,6 +88,17 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         max_weight (float, optional): clip the policy weights from above (the
             public code clips the KL weights ``exp(y)`` at 10). Defaults to
             ``None`` (no clipping).
+        dual_scale (float): the factor :math:`c` in front of
+            :math:`\mathbb{E}[f_\star(y)]`. The paper's chi^2 loss (eq. 45) is
+            ``(y+1)^2/2`` (``c = 1`` with ``"chi2_paper"``); the public code
+            minimises ``(1-gamma) V(s0) + mean (y+1)^2``, i.e. ``c = 2``, which
+            halves the initial-state term's weight relative to the residuals.
+            Defaults to ``1.0``.
+        action_reduction (str): how the squared error of a deterministic actor
+            is reduced over action dimensions: ``"sum"`` (default; the
+            log-likelihood of a fixed-variance Gaussian, Algorithm 2) or
+            ``"mean"`` (the public code's ``mean(w * (pi(s) - a)^2)`` over batch
+            and action dims). Ignored with ``actor_loss="nll"``.
 
     **Initial states.** The :math:`s_0` term reads a sub-tensordict of the
     input, under the ``initial`` key (``"initial"`` by default), holding the
@@ -187,6 +202,11 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         "value_initial_mean",
         "weight_mean",
         "weight_zero_fraction",
+        "reward_mean",
+        "value_fixed_point",
+        "residual_q10",
+        "residual_q50",
+        "residual_q90",
     ]
 
     actor_network: TensorDictModule
@@ -205,6 +225,8 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         delay_value: bool = False,
         actor_loss: str = "auto",
         max_weight: float | None = None,
+        dual_scale: float = 1.0,
+        action_reduction: str = "sum",
     ) -> None:
         self._in_keys = None
         super().__init__()
@@ -212,6 +234,18 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             raise ValueError(f"actor_loss must be one of {_ACTOR_LOSSES}, got {actor_loss!r}.")
         if max_weight is not None and not max_weight > 0:
             raise ValueError(f"max_weight must be positive or None, got {max_weight}.")
+        if not (isinstance(dual_scale, (int, float)) and math.isfinite(dual_scale)) or not (
+            dual_scale > 0
+        ):
+            raise ValueError(f"dual_scale must be a positive finite number, got {dual_scale!r}.")
+        if action_reduction not in _ACTION_REDUCTIONS:
+            raise ValueError(
+                f"action_reduction must be one of {_ACTION_REDUCTIONS}, got {action_reduction!r}."
+            )
+        self.dual_scale = float(dual_scale)
+        self.action_reduction = action_reduction
+        # a buffer, not a tensor built per call: no host-to-device copy in the loop
+        self.register_buffer("_quantile_levels", torch.tensor([0.1, 0.5, 0.9]), persistent=False)
         self.divergence = get_divergence(divergence)
         self.delay_value = bool(delay_value)
         self.max_weight = max_weight
@@ -305,7 +339,10 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             tensordict.get(self.tensor_keys.initial), self.value_network_params
         )
         gamma = self.value_estimator.gamma.to(value_initial.dtype)
-        loss = (1 - gamma) * value_initial.mean() + self.divergence.dual_term(residual)
+        dual = self.divergence.dual_term(residual)
+        loss = (1 - gamma) * value_initial.mean() + (
+            dual if self.dual_scale == 1.0 else self.dual_scale * dual
+        )
         metadata = {"value_initial_mean": value_initial.detach().mean()}
         if value is not None:
             metadata["value_mean"] = value.detach().mean()
@@ -332,7 +369,8 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 per_sample = -log_prob
             else:
                 pred = self.actor_network(td).get(self.tensor_keys.action)
-                per_sample = (pred - action).pow(2).sum(-1)
+                sq = (pred - action).pow(2)
+                per_sample = sq.sum(-1) if self.action_reduction == "sum" else sq.mean(-1)
         return (weight * per_sample).mean(), {}
 
     # -- forward -------------------------------------------------------------------
@@ -344,6 +382,11 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         loss_value, metadata = self.value_loss(tensordict, residual)
         weight = self.policy_weights(residual)
         loss_actor, _ = self.actor_loss(tensordict, weight.squeeze(-1))
+        reward_mean = tensordict.get(("next", self.tensor_keys.reward)).detach().float().mean()
+        gamma = self.value_estimator.gamma.to(reward_mean.dtype)
+        quantiles = torch.quantile(
+            residual.detach().float().flatten(), self._quantile_levels.to(residual.device)
+        )
         out = TensorDict(
             {
                 "loss_value": loss_value,
@@ -353,6 +396,13 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 "value_initial_mean": metadata["value_initial_mean"],
                 "weight_mean": weight.mean(),
                 "weight_zero_fraction": (weight == 0).to(weight.dtype).mean(),
+                "reward_mean": reward_mean,
+                # where V settles when every residual sits at the chi^2 optimum y = -1
+                # with a target network (the s0 term aside): V = (1 + r) / (1 - gamma)
+                "value_fixed_point": (1 + reward_mean) / (1 - gamma),
+                "residual_q10": quantiles[0],
+                "residual_q50": quantiles[1],
+                "residual_q90": quantiles[2],
             },
             batch_size=[],
         )

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from torchrl.objectives import LossModule, SoftUpdate
 
 from torchrl_gofar.envs.registry import GoalTask
-from torchrl_gofar.networks import make_actor, make_qvalue, make_value
+from torchrl_gofar.networks import make_actor, make_qvalue, make_value, xavier_init_
 
 __all__ = [
     "ALGORITHMS",
@@ -234,6 +234,9 @@ def _assemble(
     )
 
 
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
 def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
     from torchrl_gofar.objectives import (
         GoalDiscriminatorLoss,
@@ -249,13 +252,31 @@ def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
     variant = gofar_variant(params["variant"], **kwargs)
     actor, kw, dims = _nets(task, norms, params)
     value = make_value(*dims, **kw)
-    loss = GoFARLoss(actor, value, delay_value=params["delay_value"], **variant["loss"])
+    if params["init"] == "xavier":
+        xavier_init_(actor)
+        xavier_init_(value)
+    loss = GoFARLoss(
+        actor,
+        value,
+        delay_value=params["delay_value"],
+        dual_scale=params["dual_scale"],
+        action_reduction=params["actor_action_reduction"],
+        **variant["loss"],
+    )
     loss.make_value_estimator(gamma=params["gamma"])
     disc_loss = reward = None
     if variant["train_discriminator"]:
-        disc = make_goal_discriminator(task.goal_dim, hidden=tuple(params["discriminator_hidden"]))
-        disc_loss = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=params["gradient_penalty"])
-        reward = GoalDiscriminatorReward(disc)
+        disc = make_goal_discriminator(
+            task.goal_dim,
+            hidden=tuple(params["discriminator_hidden"]),
+            activation=_ACTIVATIONS[params["discriminator_activation"]],
+        )
+        # the goal normaliser of the networks, in front of both discriminator inputs
+        disc_norm = norms[1] if params["discriminator_normalized"] else None
+        disc_loss = GoalDiscriminatorLoss(
+            disc, gradient_penalty_coeff=params["gradient_penalty"], input_normalizer=disc_norm
+        )
+        reward = GoalDiscriminatorReward(disc, input_normalizer=disc_norm)
     return _assemble(
         params,
         loss,
@@ -359,18 +380,40 @@ def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgor
 
 _COMMON = {"hidden": [256, 256, 256], "gamma": 0.98}
 _TARGETS = {"tau": 0.05, "target_update_every": 20}  # public code: polyak 0.95 per 20 updates
+# GoFAR's two profiles. Where the paper and the public code (github
+# JasonMa2016/GoFAR) disagree, "gofar" follows the code, which produced the
+# paper's numbers, and "gofar_paper" the appendix (table 3, eq. 45, Algorithm 2).
+# docs/gofar_loss.md tabulates every difference with its measured effect.
 _GOFAR = {
-    **_COMMON,
-    **_TARGETS,
-    "lr_actor": 5e-4,
-    "lr_critic": 5e-4,
-    "lr_discriminator": 5e-4,
-    "gradient_penalty": 0.01,
-    "discriminator_hidden": [256, 256, 256],
+    **_COMMON,  # 3x256 ReLU (code; table 3: 2 layers), gamma 0.98 (both)
+    **_TARGETS,  # target V(s'), polyak 0.95 every 20 updates (code; the paper has none)
+    "lr_actor": 1e-3,  # code: train.py leaves GoFAR at the 1e-3 default; table 3: 5e-4
+    "lr_critic": 1e-3,  # code; table 3: 5e-4
+    "lr_discriminator": 5e-4,  # code (hard-coded in Discriminator) and table 3
+    "gradient_penalty": 0.01,  # code and table 3
+    "discriminator_hidden": [256, 256, 256],  # code; table 3: 2x256
+    "discriminator_activation": "tanh",  # code; table 3: ReLU
+    # code: both discriminator inputs through the goal normaliser, penalty on normalised pairs
+    "discriminator_normalized": True,
+    # code: the goal normaliser's statistics are those of the (unrelabelled) desired goals
+    "goal_statistics": "desired",
+    "init": "xavier",  # code: xavier_uniform weights, zero biases (actor, value); else torch's
+    "dual_scale": 2.0,  # code: mean (y+1)^2; eq. 45: (y+1)^2 / 2 (dual_scale 1)
+    "actor_action_reduction": "mean",  # code: mean over action dims; Algorithm 2's log-lik.: sum
     "divergence": None,
     "relabel_ratio": None,
     "max_weight": "variant",
     "delay_value": True,
+}
+_GOFAR_PAPER = {
+    **_GOFAR,
+    "hidden": [256, 256],  # table 3: 2 hidden layers of 256, ReLU
+    "lr_actor": 5e-4,  # table 3
+    "lr_critic": 5e-4,  # table 3
+    "discriminator_hidden": [256, 256],  # table 3
+    "discriminator_activation": "relu",  # table 3
+    "dual_scale": 1.0,  # eq. 45: (y+1)^2 / 2
+    "actor_action_reduction": "sum",  # Algorithm 2: log-likelihood of a fixed-variance Gaussian
 }
 # the paper's best relabel ratio of DDPG / AM per task (tables 4-6, in parentheses)
 _DDPG_RATIO = {"FetchReach": {"relabel_ratio": 0.2}, "DClawTurn": {"relabel_ratio": 0.2}}
@@ -395,7 +438,15 @@ for _variant, _display in [
     ("gofar_binary", "GoFAR (Binary)"),
     ("gofar_kl", "GoFAR (KL)"),
 ]:
-    _register(AlgorithmSpec(_variant, _display, {**_GOFAR, "variant": _variant}, _build_gofar))
+    _defaults = {**_GOFAR, "variant": _variant}
+    if _variant == "gofar_kl":
+        _defaults["dual_scale"] = 1.0  # code: log mean exp(y), no factor
+    _register(AlgorithmSpec(_variant, _display, _defaults, _build_gofar))
+_register(
+    AlgorithmSpec(
+        "gofar_paper", "GoFAR (paper)", {**_GOFAR_PAPER, "variant": "gofar"}, _build_gofar
+    )
+)
 _register(
     AlgorithmSpec(
         "wgcsl",
@@ -527,6 +578,17 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
         raise ValueError(f"{name}.tau must lie in (0, 1], got {out['tau']}.")
     if "target_update_every" in out and int(out["target_update_every"]) < 1:
         raise ValueError(f"{name}.target_update_every must be >= 1.")
+    choices = {
+        "init": ("xavier", "default"),
+        "actor_action_reduction": ("sum", "mean"),
+        "discriminator_activation": tuple(_ACTIVATIONS),
+        "goal_statistics": ("all", "desired"),
+    }
+    for key, allowed in choices.items():
+        if key in out and out[key] not in allowed:
+            raise ValueError(f"{name}.{key} must be one of {list(allowed)}, got {out[key]!r}.")
+    if "dual_scale" in out and not float(out["dual_scale"]) > 0:
+        raise ValueError(f"{name}.dual_scale must be positive, got {out['dual_scale']!r}.")
     hidden = out.get("hidden")
     if not hidden or any(int(h) < 1 for h in hidden):
         raise ValueError(f"{name}.hidden must be a non-empty list of positive widths.")

@@ -16,7 +16,10 @@ metric with its ``_std`` over evaluation episodes) and, once the run finished,
   dataset checksums);
 * ``results.csv``: the same numbers in long format;
 * ``curves_<task>.png``: the three metrics against gradient updates, mean ± std
-  over seeds per algorithm.
+  over seeds per algorithm;
+* ``diagnostics_<task>.png``: for GoFAR-family runs with CSV logs, the
+  discriminator's logits, V(s) beside its fixed point, the weight-zero
+  fraction and the residual quantiles (:func:`plot_training_diagnostics`).
 
 Unfinished runs (no ``final.json``) appear in the curves only, unless
 ``include_unfinished=True`` (then their last evaluation enters the tables).
@@ -67,7 +70,9 @@ __all__ = [
     "format_cell",
     "format_markdown",
     "load_run",
+    "load_train_scalars",
     "plot_learning_curves",
+    "plot_training_diagnostics",
     "rank_values",
     "summarize",
 ]
@@ -813,6 +818,111 @@ def plot_learning_curves(
     return paths
 
 
+#: training diagnostics of the GoFAR family, read from the CSV logger's files
+#: (``<run>/logs/scalars/train/<name>.csv``): (panel title, [(series, label, style)])
+DIAGNOSTIC_PANELS = (
+    (
+        "discriminator mean logit",
+        [
+            ("discriminator/logits_positive", "positive pairs (g, g)", "-"),
+            ("discriminator/logits_negative", "data pairs (ag, g)", "--"),
+        ],
+    ),
+    (
+        "V(s) and its chi^2 fixed point",
+        [
+            ("value_mean", "mean V(s)", "-"),
+            ("value_fixed_point", "(1 + mean r) / (1 - gamma)", ":"),
+        ],
+    ),
+    ("policy weight zero fraction", [("weight_zero_fraction", "w = 0", "-")]),
+    (
+        "TD residual quantiles",
+        [
+            ("residual_q10", "q10", ":"),
+            ("residual_q50", "median", "-"),
+            ("residual_q90", "q90", "--"),
+        ],
+    ),
+)
+
+
+def load_train_scalars(run: Run, names: Sequence[str]) -> dict[str, np.ndarray]:
+    """``{name: [[step, value], ...]}`` from a run's CSV logger files (missing ones left out)."""
+    out = {}
+    for name in names:
+        path = run.path / "logs" / "scalars" / "train" / f"{name}.csv"
+        if not path.exists():
+            continue
+        try:
+            data = np.loadtxt(path, delimiter=",", ndmin=2)
+        except ValueError:  # a partly written last line of a running job
+            rows = [ln.split(",") for ln in path.read_text().splitlines()]
+            data = np.array([r for r in rows if len(r) == 2], dtype=float).reshape(-1, 2)
+        if len(data):
+            out[name] = data[np.argsort(data[:, 0], kind="stable")]
+    return out
+
+
+def plot_training_diagnostics(runs: Sequence[Run], out_dir: str | os.PathLike) -> list[Path]:
+    """Write ``diagnostics_<task>.png`` for tasks with GoFAR-family runs that logged diagnostics.
+
+    Panels: the discriminator's mean logit on positive and on data pairs; mean
+    V(s) next to its predicted fixed point ``(1 + mean r) / (1 - gamma)``; the
+    policy weights' zero fraction; the TD residual's 10/50/90% quantiles. One
+    colour per algorithm, the mean over its seeds (on the steps they share).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = [series for _, lines in DIAGNOSTIC_PANELS for series, _, _ in lines]
+    out_dir = Path(out_dir)
+    paths = []
+    for task in _order({r.task for r in runs}, TASK_ORDER):
+        logged = {}
+        for (t, a), group in _groups(runs).items():
+            if t != task:
+                continue
+            scalars = [load_train_scalars(r, names) for r in group]
+            scalars = [sc for sc in scalars if "value_fixed_point" in sc]
+            if scalars:
+                logged[a] = scalars
+        if not logged:
+            continue
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fig = Figure(figsize=(5 * len(DIAGNOSTIC_PANELS), 4), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(1, len(DIAGNOSTIC_PANELS), squeeze=False)[0]
+        algorithms = _order(logged, ALGORITHM_ORDER)
+        for ax, (title, lines) in zip(axes, DIAGNOSTIC_PANELS, strict=True):
+            for i, a in enumerate(algorithms):
+                for series, label, style in lines:
+                    curves = [sc[series] for sc in logged[a] if series in sc]
+                    if not curves:
+                        continue
+                    steps = curves[0][:, 0]
+                    for c in curves[1:]:
+                        steps = np.intersect1d(steps, c[:, 0])
+                    values = np.stack([c[np.searchsorted(c[:, 0], steps), 1] for c in curves])
+                    ax.plot(
+                        steps,
+                        values.mean(axis=0),
+                        linestyle=style,
+                        color=f"C{i % 10}",
+                        label=f"{display_name(a)}: {label}",
+                    )
+            ax.set_xlabel("gradient updates")
+            ax.set_title(title)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize="x-small")
+        counts = sorted({len(v) for v in logged.values()})
+        fig.suptitle(f"{task}: training diagnostics, mean over {counts[-1]} seed(s)")
+        path = out_dir / f"diagnostics_{_safe(task)}.png"
+        fig.savefig(path, dpi=100)
+        paths.append(path)
+    return paths
+
+
 # ---------------------------------------------------------------------------
 # all together
 
@@ -854,6 +964,7 @@ def build_report(
     _write_csv(summary, files[1])
     if plots:
         files += plot_learning_curves(runs, out, metrics=metrics)
+        files += plot_training_diagnostics(runs, out)
     if not quiet:
         for w in summary.warnings:
             print(f"warning: {w}", file=sys.stderr)

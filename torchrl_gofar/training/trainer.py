@@ -141,7 +141,9 @@ class Trainer:
         self.task = get_task(cfg["task"]["name"])
         self.dataset = prepare_dataset(cfg, log=log)
         _seed_everything(cfg["seed"])
-        norms = normalizers_from_dataset(self.dataset)
+        # GoFAR's public-code profile normalises goals with desired-goal statistics
+        goal_stats = cfg["algorithm"].get("goal_statistics", "all")
+        norms = normalizers_from_dataset(self.dataset, goals=goal_stats)
         self.algorithm: OfflineAlgorithm = build_algorithm(
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)

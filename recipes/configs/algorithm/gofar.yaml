@@ -1,17 +1,24 @@
-# GoFAR (Ma et al. 2022): discriminator reward, no relabelling, chi^2 (paper form)
-# hyper-parameters: table 3 / G.2 (identical to WGCSL's) and the public code
+# GoFAR (Ma et al. 2022), public-code profile (default): discriminator reward, no
+# relabelling, chi^2. Where the paper and the public code disagree this follows the
+# code (which produced the paper's numbers); gofar_paper has the appendix's values.
 name: gofar
 variant: gofar
-hidden: [256, 256, 256]    # public code: 3x256 ReLU (table 3 lists 2 layers)
-gamma: 0.98                # table 3
-lr_actor: 5.0e-4           # table 3
-lr_critic: 5.0e-4          # table 3 (value network)
-lr_discriminator: 5.0e-4   # table 3
-gradient_penalty: 0.01     # table 3
-discriminator_hidden: [256, 256, 256]  # public code (3x256 Tanh; table 3: 2x256 ReLU)
+hidden: [256, 256, 256]    # public code: 3x256 ReLU (table 3: 2 layers)
+gamma: 0.98                # table 3 and public code
+lr_actor: 1.0e-3           # public code (train.py leaves GoFAR at 1e-3; table 3: 5e-4)
+lr_critic: 1.0e-3          # public code (table 3: 5e-4)
+lr_discriminator: 5.0e-4   # table 3 and public code (hard-coded in its Discriminator)
+gradient_penalty: 0.01     # table 3 and public code
+discriminator_hidden: [256, 256, 256]  # public code (table 3: 2x256)
+discriminator_activation: tanh  # public code (table 3: ReLU)
+discriminator_normalized: true   # public code: both inputs goal-normalised, penalty on normalised pairs
+goal_statistics: desired   # public code: goal normaliser from desired goals ("all": + achieved goals)
+init: xavier               # public code: xavier-uniform weights, zero biases ("default": torch's)
+dual_scale: 2.0              # public code: mean (y+1)^2 (eq. 45: (y+1)^2 / 2, i.e. 1.0)
+actor_action_reduction: mean  # public code: mean over batch and action dims (sum: Algorithm 2)
 divergence: null           # null: the variant's (chi2_paper; kl for gofar_kl); any registered name
 relabel_ratio: null        # null: the variant's (0 for GoFAR, 1.0 "future" for gofar_her)
 max_weight: variant        # policy weight clip; "variant": none for chi2, 10 for KL (public code)
-delay_value: true          # public code: target V(s') (set false for the full dual gradient)
+delay_value: true          # public code: target V(s') (false: the full dual gradient, Algorithm 2)
 tau: 0.05                  # public code: polyak 0.95 ...
 target_update_every: 20    # ... applied once per 20 updates
