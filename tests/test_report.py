@@ -471,7 +471,9 @@ def test_training_diagnostics_figure(tmp_path):
     from torchrl_gofar.training.report import load_train_scalars, plot_training_diagnostics
 
     final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
-    gofar = [write_run(tmp_path, "FetchPush", "gofar", s, final, finished_evals(final)) for s in (0, 1)]
+    gofar = [
+        write_run(tmp_path, "FetchPush", "gofar", s, final, finished_evals(final)) for s in (0, 1)
+    ]
     write_run(tmp_path, "FetchPush", "wgcsl", 0, final, finished_evals(final))  # no diagnostics
     write_run(tmp_path, "FetchReach", "gcsl", 0, final, finished_evals(final))
     for seed, run in enumerate(gofar):

@@ -259,7 +259,9 @@ def test_compiled_losses_train(cache, tmp_path):
     assert final["updates"] == 6 and 0.0 <= final["metrics"]["success_rate"] <= 1.0
 
 
-def test_gofar_trainer_normalises_discriminator_inputs_with_desired_goal_statistics(cache, tmp_path):
+def test_gofar_trainer_normalises_discriminator_inputs_with_desired_goal_statistics(
+    cache, tmp_path
+):
     trainer = Trainer(tiny(cache, tmp_path / "run"), log=lambda *_: None)
     desired = trainer.dataset.data["desired_goal"].reshape(-1, trainer.task.goal_dim)
     norm = trainer.algorithm.discriminator_loss.input_normalizer
