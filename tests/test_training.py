@@ -268,3 +268,28 @@ def test_gofar_trainer_normalises_discriminator_inputs_with_desired_goal_statist
     assert norm is trainer.algorithm.reward.input_normalizer
     torch.testing.assert_close(norm.mean, desired.mean(0))
     assert trainer.algorithm.loss.dual_scale == 2.0  # the public code's (y+1)^2
+
+
+def test_lr_schedule_decays_every_optimiser(cache, tmp_path):
+    import math
+
+    cfg = tiny(cache, tmp_path / "run", lr_schedule="cosine", updates=8)
+    trainer = Trainer(cfg, log=lambda *_: None)
+    algo = trainer.algorithm
+    base = [g["lr"] for o in algo._optimizers() for g in o.param_groups]
+    batch = trainer.replay_buffer.sample()
+    for step in (0, 2, 4, 8):
+        algo.update(batch.clone(), step)
+        factor = (1 + math.cos(math.pi * step / 8)) / 2
+        lrs = [g["lr"] for o in algo._optimizers() for g in o.param_groups]
+        assert lrs == pytest.approx([b * factor for b in base]), step
+    assert len(base) == 3  # actor, value and the discriminator
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        resolve_config({"lr_schedule": "step"})
+
+
+def test_lr_schedule_refuses_a_resume_that_changes_updates(cache, tmp_path):
+    cfg = tiny(cache, tmp_path / "run", lr_schedule="linear", updates=3)
+    train(cfg, log=lambda *_: None)
+    with pytest.raises(ConfigError, match="lr schedule"):
+        Trainer({**cfg, "updates": 6, "resume": True}, log=lambda *_: None)

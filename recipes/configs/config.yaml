@@ -15,6 +15,7 @@ batch_size: 512
 device: cpu
 num_threads: null          # null: torch's default (all cores)
 compile: false             # torch.compile the losses (GoFAR: +32% updates/s on 2 cores, docs/results.md)
+lr_schedule: constant      # constant | cosine | linear: every learning rate decays to 0 at `updates`
 
 dataset:
   path: null               # an EpisodicDataset directory (recipes/collect.py); null: collect + cache

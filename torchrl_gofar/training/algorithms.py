@@ -16,6 +16,7 @@ them with their sources.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -122,6 +123,34 @@ class OfflineAlgorithm(nn.Module):
         )
         self.target_updater = SoftUpdate(loss, tau=target_tau) if target_tau is not None else None
         self.target_update_every = int(target_update_every)
+        self.set_lr_schedule("constant")
+
+    # ------------------------------------------------------------------ schedule
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        return [o for o in (self.optimizer, self.discriminator_optimizer) if o is not None]
+
+    def set_lr_schedule(self, kind: str = "constant", total_updates: int | None = None) -> None:
+        """Scale every optimiser's learning rates by ``factor(step / total_updates)``.
+
+        ``"constant"`` (1), ``"cosine"`` (``(1 + cos(pi t)) / 2``) or ``"linear"``
+        (``1 - t``): both decay to 0 at ``total_updates``. The rate is a
+        function of the step alone, so a resumed run follows the same schedule.
+        """
+        if kind not in ("constant", "cosine", "linear"):
+            raise ValueError(f"unknown lr schedule {kind!r}")
+        if kind != "constant" and not (total_updates and total_updates > 0):
+            raise ValueError(f"lr schedule {kind!r} needs total_updates > 0")
+        self.lr_schedule, self.total_updates = kind, total_updates
+        self._base_lrs = [[g["lr"] for g in o.param_groups] for o in self._optimizers()]
+
+    def _apply_lr_schedule(self, step: int) -> None:
+        if self.lr_schedule == "constant":
+            return
+        t = min(step / self.total_updates, 1.0)
+        factor = (1 + math.cos(math.pi * t)) / 2 if self.lr_schedule == "cosine" else 1 - t
+        for opt, bases in zip(self._optimizers(), self._base_lrs, strict=True):
+            for group, base in zip(opt.param_groups, bases, strict=True):
+                group["lr"] = base * factor
 
     # ------------------------------------------------------------------ training
     def discriminator_step(self, batch: TensorDictBase) -> TensorDictBase | None:
@@ -148,6 +177,7 @@ class OfflineAlgorithm(nn.Module):
         Returns detached scalars (losses and the losses' diagnostics) without
         reading them on the host, so the caller decides when to sync.
         """
+        self._apply_lr_schedule(step)
         disc = self.discriminator_step(batch)
         total, out = self.main_losses(batch)
         self.optimizer.zero_grad(set_to_none=True)

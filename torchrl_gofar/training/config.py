@@ -42,6 +42,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "device": "cpu",
     "num_threads": None,
     "compile": False,
+    "lr_schedule": "constant",
     "dataset": {
         "path": None,
         "composition": None,
@@ -60,6 +61,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
 }
 
 _LOG_BACKENDS = ("csv", "tensorboard", "wandb", "none")
+#: learning-rate schedules over the run's ``updates`` (every optimiser of the method)
+LR_SCHEDULES = ("constant", "cosine", "linear")
 #: keys a resumed run may change (they do not affect the training trajectory)
 RESUMABLE_CHANGES = ("updates", "resume", "progress", "eval.final_episodes", "dataset.workers")
 
@@ -147,6 +150,8 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         _int(cfg[section], key, minimum, f"{section}.{key}")
     if cfg["dataset"]["workers"] is not None:
         _int(cfg["dataset"], "workers", 0, "dataset.workers")
+    if cfg["lr_schedule"] not in LR_SCHEDULES:
+        raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {cfg['lr_schedule']!r}.")
     if cfg["log"]["backend"] not in _LOG_BACKENDS:
         raise ConfigError(
             f"log.backend must be one of {_LOG_BACKENDS}, got {cfg['log']['backend']!r}."

@@ -147,6 +147,7 @@ class Trainer:
         self.algorithm: OfflineAlgorithm = build_algorithm(
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)
+        self.algorithm.set_lr_schedule(cfg["lr_schedule"], cfg["updates"])
         if cfg["compile"]:
             # the losses' forward passes (benchmarks/training_throughput.py: +8% on
             # one thread, +32% on two for GoFAR); compilation takes 10-20 s
@@ -181,6 +182,8 @@ class Trainer:
                 "continue it, or choose another run_dir."
             )
         diffs = [d for d in config_differences(old, cfg) if not d.startswith(RESUMABLE_CHANGES)]
+        if cfg["lr_schedule"] != "constant" and old.get("updates") != cfg["updates"]:
+            diffs.append("updates (the lr schedule decays over it)")
         if diffs:
             raise ConfigError(
                 f"cannot resume {run_dir}: the config differs in {diffs} (only "
