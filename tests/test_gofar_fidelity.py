@@ -105,20 +105,37 @@ def _library(loss_params, module):
         ]
 
 
-@pytest.fixture
-def setup():
-    torch.manual_seed(0)
+def _normalisers():
     gen = torch.Generator().manual_seed(1)
     obs_norm = InputNormalizer.from_data(torch.randn(500, OBS, generator=gen) * 2 + 1)
     goal_norm = InputNormalizer.from_data(torch.randn(500, GOAL, generator=gen) * 0.1 + 0.5)
+    return obs_norm, goal_norm
+
+
+@pytest.fixture
+def setup():
+    torch.manual_seed(0)
+    obs_norm, goal_norm = _normalisers()
     task = toy_task("FidelityToy", OBS, GOAL, ACT, 10)
     params = {"hidden": [32, 32], "discriminator_hidden": [32, 32]}
     algo = build_algorithm("gofar", task, (obs_norm, goal_norm), params)
-    return algo, obs_norm, goal_norm, _batches(CYCLE * CYCLES, gen)
+    return algo, obs_norm, goal_norm, _batches(CYCLE * CYCLES, torch.Generator().manual_seed(2))
 
 
-def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(setup):
-    algo, obs_norm, goal_norm, batches = setup
+@pytest.mark.parametrize("schedule", ["interleaved", "cycle"])
+def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(schedule):
+    """``cycle`` is the public cadence: 20 discriminator steps on their own batches, then
+    20 updates; ``interleaved`` (the default) one step before each update on its batch."""
+    torch.manual_seed(0)
+    obs_norm, goal_norm = _normalisers()
+    params = {"hidden": [32, 32], "discriminator_hidden": [32, 32]}
+    params["discriminator_schedule"] = schedule
+    algo = build_algorithm(
+        "gofar", toy_task("FidelityToy", OBS, GOAL, ACT, 10), (obs_norm, goal_norm), params
+    )
+    gen = torch.Generator().manual_seed(2)
+    batches = _batches(CYCLE * CYCLES, gen)
+    disc_batches = _batches(CYCLE * CYCLES, gen) if schedule == "cycle" else batches
     loss, disc_loss = algo.loss, algo.discriminator_loss
     o_mean, o_std = obs_norm.mean.clone(), obs_norm.std.clone()
     g_mean, g_std = goal_norm.mean.clone(), goal_norm.std.clone()
@@ -138,9 +155,8 @@ def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(set
     opt_value = torch.optim.Adam(value.parameters(), lr=1e-3)
     opt_disc = torch.optim.Adam(disc.parameters(), lr=5e-4)
 
-    for step, batch in enumerate(batches):
-        # --- reference
-        torch.manual_seed(1000 + step)  # the gradient penalty's interpolation weights
+    def reference_discriminator_step(batch, seed):
+        torch.manual_seed(seed)  # the gradient penalty's interpolation weights
         ag_n = _normalise(batch["achieved_goal"], g_mean, g_std)
         g_n = _normalise(batch["desired_goal"], g_mean, g_std)
         pos, neg = torch.cat([g_n, g_n], 1), torch.cat([ag_n, g_n], 1)
@@ -155,7 +171,19 @@ def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(set
         opt_disc.zero_grad()
         (bce + gp).backward()
         opt_disc.step()
+        return bce, gp
 
+    for step, batch in enumerate(batches):
+        # --- reference
+        if schedule == "interleaved":
+            disc_losses = [reference_discriminator_step(batch, 1000 + step)]
+        elif step % CYCLE == 0:
+            disc_losses = [
+                reference_discriminator_step(disc_batches[step + i], 5000 + step + i)
+                for i in range(CYCLE)
+            ]
+        ag_n = _normalise(batch["achieved_goal"], g_mean, g_std)
+        g_n = _normalise(batch["desired_goal"], g_mean, g_std)
         with torch.no_grad():
             reward = disc(torch.cat([ag_n, g_n], 1))
         s_n = torch.cat([_normalise(batch["observation"], o_mean, o_std), g_n], 1)
@@ -179,15 +207,28 @@ def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(set
                 for t, p in zip(value_target.parameters(), value.parameters(), strict=True):
                     t.copy_(0.95 * t + 0.05 * p)
 
-        # --- library
+        # --- library, driven as the training loop drives it
+        due = algo.discriminator_due(step)
+        assert due == (CYCLE if schedule == "cycle" and step % CYCLE == 0 else 0)
+        lib_disc = []
+        for i in range(due):
+            torch.manual_seed(5000 + step + i)
+            lib_disc.append(algo.discriminator_step(disc_batches[step + i]))
         torch.manual_seed(1000 + step)
         stats = algo.update(batch.clone(), step)
-        for name, expected in [
-            ("discriminator/loss_discriminator", bce),
-            ("discriminator/loss_gradient_penalty", gp),
-            ("loss_value", value_loss),
-            ("loss_actor", actor_loss),
-        ]:
+        if schedule == "interleaved":
+            lib_disc = [
+                {k.split("/")[1]: v for k, v in stats.items() if k.startswith("discriminator/")}
+            ]
+        if schedule == "interleaved" or step % CYCLE == 0:
+            for (bce, gp), out in zip(disc_losses, lib_disc, strict=True):
+                torch.testing.assert_close(
+                    out["loss_discriminator"], bce.detach(), atol=1e-5, rtol=1e-5
+                )
+                torch.testing.assert_close(
+                    out["loss_gradient_penalty"], gp.detach(), atol=1e-5, rtol=1e-5
+                )
+        for name, expected in [("loss_value", value_loss), ("loss_actor", actor_loss)]:
             torch.testing.assert_close(
                 stats[name], expected.detach(), rtol=1e-5, atol=1e-5, msg=f"{name} at {step}"
             )

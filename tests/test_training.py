@@ -293,3 +293,14 @@ def test_lr_schedule_refuses_a_resume_that_changes_updates(cache, tmp_path):
     train(cfg, log=lambda *_: None)
     with pytest.raises(ConfigError, match="lr schedule"):
         Trainer({**cfg, "updates": 6, "resume": True}, log=lambda *_: None)
+
+
+def test_cycle_discriminator_schedule_in_the_training_loop(cache, tmp_path):
+    """The public cadence: ``target_update_every`` discriminator steps before each cycle."""
+    cfg = tiny(cache, tmp_path / "run", updates=6)
+    cfg["algorithm"].update(discriminator_schedule="cycle", target_update_every=4)
+    trainer = Trainer(cfg, log=lambda *_: None)
+    trainer.run()
+    opt = trainer.algorithm.discriminator_optimizer
+    steps = {int(s["step"]) for s in opt.state_dict()["state"].values()}
+    assert steps == {8}  # before updates 0 and 4

@@ -79,6 +79,12 @@ class OfflineAlgorithm(nn.Module):
         reward: optional module that rewrites ``("next", "reward")`` before
             the main loss (GoFAR's discriminator reward).
         discriminator_lr: learning rate of the discriminator's optimiser.
+        discriminator_cycle: ``None`` (default): one discriminator step at the
+            start of every :meth:`update`, on the update's batch. An integer
+            ``n``: the public code's cadence, ``n`` discriminator steps, each on
+            its own batch, before every ``n`` updates; the training loop
+            provides those batches (:meth:`discriminator_due`,
+            :meth:`discriminator_step`) and :meth:`update` skips the step.
         target_tau: SoftUpdate's ``tau`` (``1 - polyak``); ``None`` for no
             target networks.
         target_update_every: apply the soft update once every this many updates.
@@ -96,6 +102,7 @@ class OfflineAlgorithm(nn.Module):
         discriminator_loss: LossModule | None = None,
         reward: nn.Module | None = None,
         discriminator_lr: float = 5e-4,
+        discriminator_cycle: int | None = None,
         target_tau: float | None = None,
         target_update_every: int = 1,
         exclude_terms: tuple[str, ...] = (),
@@ -108,6 +115,14 @@ class OfflineAlgorithm(nn.Module):
         self.discriminator_loss = discriminator_loss
         self.reward = reward
         self.exclude_terms = tuple(exclude_terms)
+        if discriminator_cycle is not None and int(discriminator_cycle) < 1:
+            raise ValueError(f"discriminator_cycle must be >= 1, got {discriminator_cycle}.")
+        self.discriminator_cycle = (
+            int(discriminator_cycle)
+            if discriminator_cycle is not None and discriminator_loss is not None
+            else None
+        )
+        self._last_discriminator: TensorDictBase | None = None
         groups = [{"params": list(p), "lr": lr} for p, lr in param_groups]
         groups = [g for g in groups if g["params"]]
         covered = {id(p) for g in groups for p in g["params"]}
@@ -154,6 +169,7 @@ class OfflineAlgorithm(nn.Module):
 
     # ------------------------------------------------------------------ training
     def discriminator_step(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """One discriminator step on ``batch`` (``None`` for methods without one)."""
         if self.discriminator_loss is None:
             return None
         out = self.discriminator_loss(batch)
@@ -161,7 +177,13 @@ class OfflineAlgorithm(nn.Module):
         self.discriminator_optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.discriminator_optimizer.step()
+        self._last_discriminator = out.detach()
         return out
+
+    def discriminator_due(self, step: int) -> int:
+        """How many discriminator steps, on their own batches, come before update ``step``."""
+        cycle = self.discriminator_cycle
+        return cycle if cycle is not None and step % cycle == 0 else 0
 
     def main_losses(self, batch: TensorDictBase) -> tuple[Tensor, TensorDictBase]:
         if self.reward is not None:
@@ -178,7 +200,9 @@ class OfflineAlgorithm(nn.Module):
         reading them on the host, so the caller decides when to sync.
         """
         self._apply_lr_schedule(step)
-        disc = self.discriminator_step(batch)
+        if self.discriminator_cycle is None:
+            self.discriminator_step(batch)
+        disc = self._last_discriminator
         total, out = self.main_losses(batch)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -317,6 +341,9 @@ def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
         discriminator_loss=disc_loss,
         reward=reward,
         discriminator_lr=params["lr_discriminator"],
+        discriminator_cycle=(
+            params["target_update_every"] if params["discriminator_schedule"] == "cycle" else None
+        ),
     )
 
 
@@ -425,6 +452,10 @@ _GOFAR = {
     "discriminator_activation": "tanh",  # code; table 3: ReLU
     # code: both discriminator inputs through the goal normaliser, penalty on normalised pairs
     "discriminator_normalized": True,
+    # code: per cycle of 20 updates, first 20 discriminator steps on their own batches
+    # ("cycle"; the cycle is target_update_every). "interleaved": one step before each
+    # update on that update's batch (same count; measured: docs/results.md#gofar-fidelity)
+    "discriminator_schedule": "interleaved",
     # code: the goal normaliser's statistics are those of the (unrelabelled) desired goals
     "goal_statistics": "desired",
     "init": "xavier",  # code: xavier_uniform weights, zero biases (actor, value); else torch's
@@ -613,6 +644,7 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
         "actor_action_reduction": ("sum", "mean"),
         "discriminator_activation": tuple(_ACTIVATIONS),
         "goal_statistics": ("all", "desired"),
+        "discriminator_schedule": ("interleaved", "cycle"),
     }
     for key, allowed in choices.items():
         if key in out and out[key] not in allowed:

@@ -334,6 +334,8 @@ class Trainer:
         try:
             while self.update_count < cfg["updates"]:
                 t0 = time.perf_counter()
+                for _ in range(self.algorithm.discriminator_due(self.update_count)):
+                    self.algorithm.discriminator_step(self.replay_buffer.sample())
                 batch = self.replay_buffer.sample()
                 stats = self.algorithm.update(batch, self.update_count)
                 self.update_count += 1

@@ -11,6 +11,7 @@ gradient_penalty: 0.01     # table 3 and public code
 discriminator_hidden: [256, 256]  # table 3
 discriminator_activation: relu  # table 3
 discriminator_normalized: true   # public code: both inputs goal-normalised, penalty on normalised pairs
+discriminator_schedule: interleaved  # public code: "cycle" (20 disc. steps on own batches per 20 updates); same count
 goal_statistics: desired   # public code: goal normaliser from desired goals ("all": + achieved goals)
 init: xavier               # public code: xavier-uniform weights, zero biases ("default": torch's)
 dual_scale: 1.0              # eq. 45: (y+1)^2 / 2
