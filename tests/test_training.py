@@ -304,3 +304,21 @@ def test_cycle_discriminator_schedule_in_the_training_loop(cache, tmp_path):
     opt = trainer.algorithm.discriminator_optimizer
     steps = {int(s["step"]) for s in opt.state_dict()["state"].values()}
     assert steps == {8}  # before updates 0 and 4
+
+
+def test_resume_refuses_a_checkpoint_that_would_run_code(cache, tmp_path):
+    """A pickle whose ``__reduce__`` calls a function is refused, and the function never runs."""
+    run = tmp_path / "run"
+    cfg = tiny(cache, run, updates=3)
+    train(cfg, log=lambda *_: None)
+    marker = tmp_path / "payload-ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (marker.touch, ())
+
+    torch.save({"update": 1, "payload": Payload()}, run / CHECKPOINT)
+    trainer = Trainer({**cfg, "updates": 4, "resume": True}, log=lambda *_: None)
+    with pytest.raises(RunError, match="arbitrary code"):
+        trainer.run()
+    assert not marker.exists()

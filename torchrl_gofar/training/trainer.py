@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import pickle
 import platform
 import random
 import time
@@ -83,9 +84,12 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 def _rng_state() -> dict[str, Any]:
+    # numpy's key array as a tensor: the checkpoint then holds only tensors and plain
+    # Python data, which torch.load(weights_only=True) reads without running pickled code
+    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002 (third-party code may use the legacy global RNG)
     state = {
         "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),  # noqa: NPY002 (third-party code may use the legacy global RNG)
+        "numpy": (name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached),
         "python": random.getstate(),
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -95,7 +99,9 @@ def _rng_state() -> dict[str, Any]:
 
 def _set_rng_state(state: Mapping[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    keys = np.asarray(keys.numpy() if isinstance(keys, torch.Tensor) else keys, dtype=np.uint32)
+    np.random.set_state((name, keys, pos, has_gauss, cached))  # noqa: NPY002
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -233,7 +239,15 @@ class Trainer:
         path = self.run_dir / CHECKPOINT
         if not path.exists():
             return False
-        state = torch.load(path, map_location=self.device, weights_only=False)
+        try:
+            # weights_only: a checkpoint is data; a crafted pickle must not run code here
+            state = torch.load(path, map_location=self.device, weights_only=True)
+        except pickle.UnpicklingError as err:
+            raise RunError(
+                f"{path} holds objects other than tensors and plain Python data, so it was "
+                "refused (loading it could run arbitrary code). Checkpoints written by this "
+                "version never do; one written by an older version cannot be resumed."
+            ) from err
         self.algorithm.load_training_state(state["algorithm"])
         _set_rng_state(state["rng"])
         self.update_count = int(state["update"])
