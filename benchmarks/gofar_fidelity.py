@@ -15,7 +15,9 @@ session; see the GoFAR fidelity issue and ``shared/REFERENCE.md``).
     python benchmarks/gofar_fidelity.py --dataset datasets/FetchPush-mix-300k \\
         --algorithms gofar gofar_paper wgcsl --seeds 0 1 2 --updates 40000
 
-``--report-only`` skips training and tabulates what the runs hold so far.
+``--report-only`` skips training and tabulates what the runs hold so far;
+``--compare "cosine lr=runs/fidelity_ablation/lr_schedule_cosine:gofar"`` adds
+other runs (e.g. an ablation's) as columns.
 """
 
 from __future__ import annotations
@@ -66,8 +68,19 @@ def _cell(values: list[float], decimals: int) -> str:
     return f"{mean:.{decimals}f} ± {float(np.std(values, ddof=1)):.{decimals}f} ({len(values)})"
 
 
-def table(root: Path, task: str, algorithms: list[str], seeds: list[int]) -> tuple[str, dict]:
-    evals = {a: {s: read_evals(root / task / a / f"seed{s}") for s in seeds} for a in algorithms}
+def table(
+    root: Path,
+    task: str,
+    algorithms: list[str],
+    seeds: list[int],
+    compare: list[tuple[str, Path, str]] = (),
+) -> tuple[str, dict]:
+    """The table; ``compare`` adds ``(label, root, algorithm)`` columns (e.g. ablation runs)."""
+    columns = [(a, root, a) for a in algorithms] + list(compare)
+    evals = {
+        label: {s: read_evals(r / task / a / f"seed{s}") for s in seeds} for label, r, a in columns
+    }
+    algorithms = list(evals)
     updates = sorted({u for a in evals.values() for e in a.values() for u in e})
     authors = AUTHORS_FETCHPUSH_300K if task == "FetchPush" else {}
     head = ["updates"] + (["authors' GoFAR (1 seed)"] if authors else []) + algorithms
@@ -135,6 +148,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--figure", default=None, help="PNG path (default: <root>/fidelity_<task>.png)")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="LABEL=ROOT:ALGORITHM",
+        help="add the runs under ROOT (e.g. an ablation's) as a column",
+    )
     args, extra = p.parse_known_args(argv)
     root = Path(args.root)
     if not args.report_only:
@@ -166,7 +186,14 @@ def main(argv: list[str] | None = None) -> int:
         rc = subprocess.call(cmd)
         if rc != 0:
             print(f"sweep exited with {rc}; tabulating what exists", file=sys.stderr)
-    text, evals = table(root, args.task, args.algorithms, args.seeds)
+    compare = []
+    for item in args.compare:
+        label, _, where = item.partition("=")
+        where, _, algo = where.rpartition(":")
+        if not label or not where or not algo:
+            p.error(f"--compare takes LABEL=ROOT:ALGORITHM, got {item!r}")
+        compare.append((label, Path(where), algo))
+    text, evals = table(root, args.task, args.algorithms, args.seeds, compare)
     print(f"{args.task}: success / final distance, mean ± std (seeds)\n\n{text}")
     figure = Path(args.figure) if args.figure else root / f"fidelity_{args.task}.png"
     plot(evals, args.task, figure)
