@@ -864,13 +864,31 @@ def load_train_scalars(run: Run, names: Sequence[str]) -> dict[str, np.ndarray]:
     return out
 
 
-def plot_training_diagnostics(runs: Sequence[Run], out_dir: str | os.PathLike) -> list[Path]:
+def _seed_mean(curves: Sequence[np.ndarray], smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    # the mean over the seeds that logged each step (seeds may be at different points),
+    # then a centred moving average over ``smooth`` log points (single batches are noisy)
+    steps = np.unique(np.concatenate([c[:, 0] for c in curves]))
+    table = np.full((len(curves), len(steps)), np.nan)
+    for i, c in enumerate(curves):
+        table[i, np.searchsorted(steps, c[:, 0])] = c[:, 1]
+    mean = np.nanmean(table, axis=0)
+    if smooth > 1 and len(mean) >= smooth:
+        kernel = np.ones(smooth) / smooth
+        padded = np.pad(mean, (smooth // 2, smooth - 1 - smooth // 2), mode="edge")
+        mean = np.convolve(padded, kernel, mode="valid")
+    return steps, mean
+
+
+def plot_training_diagnostics(
+    runs: Sequence[Run], out_dir: str | os.PathLike, *, smooth: int = 5
+) -> list[Path]:
     """Write ``diagnostics_<task>.png`` for tasks with GoFAR-family runs that logged diagnostics.
 
     Panels: the discriminator's mean logit on positive and on data pairs; mean
     V(s) next to its predicted fixed point ``(1 + mean r) / (1 - gamma)``; the
     policy weights' zero fraction; the TD residual's 10/50/90% quantiles. One
-    colour per algorithm, the mean over its seeds (on the steps they share).
+    colour per algorithm: the mean over the seeds that logged each step, as a
+    moving average over ``smooth`` logged points.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -900,13 +918,10 @@ def plot_training_diagnostics(runs: Sequence[Run], out_dir: str | os.PathLike) -
                     curves = [sc[series] for sc in logged[a] if series in sc]
                     if not curves:
                         continue
-                    steps = curves[0][:, 0]
-                    for c in curves[1:]:
-                        steps = np.intersect1d(steps, c[:, 0])
-                    values = np.stack([c[np.searchsorted(c[:, 0], steps), 1] for c in curves])
+                    steps, mean = _seed_mean(curves, smooth)
                     ax.plot(
                         steps,
-                        values.mean(axis=0),
+                        mean,
                         linestyle=style,
                         color=f"C{i % 10}",
                         label=f"{display_name(a)}: {label}",
@@ -916,7 +931,10 @@ def plot_training_diagnostics(runs: Sequence[Run], out_dir: str | os.PathLike) -
             ax.grid(alpha=0.3)
             ax.legend(fontsize="x-small")
         counts = sorted({len(v) for v in logged.values()})
-        fig.suptitle(f"{task}: training diagnostics, mean over {counts[-1]} seed(s)")
+        fig.suptitle(
+            f"{task}: training diagnostics, mean over up to {counts[-1]} seed(s), "
+            f"moving average of {smooth} logged batches"
+        )
         path = out_dir / f"diagnostics_{_safe(task)}.png"
         fig.savefig(path, dpi=100)
         paths.append(path)
