@@ -17,6 +17,7 @@ that an early stop leaves whole seeds. Then: ``python recipes/report.py <root>``
 from __future__ import annotations
 
 import argparse
+import json
 import itertools
 import os
 import subprocess
@@ -64,6 +65,21 @@ def plan(args, datasets: dict[str, str]) -> list[tuple[Path, list[str]]]:
     return runs
 
 
+def finished(run_dir: Path, overrides: list[str]) -> bool:
+    """A run is done when it has ``final.json`` for the requested ``updates`` (a finished run
+    asked for more updates is extended by ``resume=true``)."""
+    final = run_dir / "final.json"
+    if not final.exists():
+        return False
+    wanted = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0] == "updates"]
+    if not wanted:
+        return True
+    try:
+        return int(json.loads(final.read_text())["updates"]) == int(wanted[-1])
+    except (ValueError, KeyError, TypeError):
+        return False  # an unreadable final.json: let train.py say what is wrong
+
+
 def run_one(run_dir: Path, cmd: list[str]) -> tuple[Path, int, float]:
     run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -105,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    todo = [(d, c) for d, c in runs if not (d / "final.json").exists()]
+    todo = [(d, c) for d, c in runs if not finished(d, overrides)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool, tqdm(total=len(todo), unit="run") as bar:

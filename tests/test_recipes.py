@@ -134,6 +134,12 @@ def test_sweep_runs_in_parallel_and_skips_finished_runs(cache, tmp_path):
     assert again.returncode == 0 and "4 runs, 4 already finished" in again.stdout
     bad = _run([*args[: -len(overrides)], "seed=3"])
     assert bad.returncode != 0 and "set by the sweep" in bad.stderr
+    # asking for more updates extends the finished runs (train.py resume=true)
+    more = _run(
+        [*args[: -len(overrides)], *[o for o in overrides if o != "updates=4"], "updates=6"]
+    )
+    assert more.returncode == 0 and "4 runs, 0 already finished" in more.stdout, more.stdout
+    assert {json.loads(f.read_text())["updates"] for f in finals} == {6}
 
 
 def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
