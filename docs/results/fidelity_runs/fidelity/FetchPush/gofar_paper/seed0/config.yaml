@@ -29,7 +29,7 @@ task:
   name: FetchPush
   composition: mixture
 seed: 0
-updates: 30000
+updates: 40000
 batch_size: 512
 device: cpu
 num_threads: 1
