@@ -17,8 +17,8 @@ that an early stop leaves whole seeds. Then: ``python recipes/report.py <root>``
 from __future__ import annotations
 
 import argparse
-import json
 import itertools
+import json
 import os
 import subprocess
 import sys
