@@ -340,9 +340,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         )
         gamma = self.value_estimator.gamma.to(value_initial.dtype)
         dual = self.divergence.dual_term(residual)
-        loss = (1 - gamma) * value_initial.mean() + (
-            dual if self.dual_scale == 1.0 else self.dual_scale * dual
-        )
+        loss = (1 - gamma) * value_initial.mean() + self.dual_scale * dual
         metadata = {"value_initial_mean": value_initial.detach().mean()}
         if value is not None:
             metadata["value_mean"] = value.detach().mean()
