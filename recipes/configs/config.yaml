@@ -13,8 +13,16 @@ updates: 10000
 # G.2: minibatches of 512 (table 3 says 256; the public code uses 512)
 batch_size: 512
 device: cpu
-num_threads: null          # null: torch's default (all cores)
-compile: false             # torch.compile the losses (GoFAR: +32% updates/s on 2 cores, docs/results.md)
+# torch threads per process. 1: on a busy 2-core machine 2 threads ran 2.5x slower
+# (docs/performance.md); run several processes (recipes/sweep.py) for parallelism.
+# null: torch's default (all cores)
+num_threads: 1
+# auto: the plain-tensor fast update where the method has one (the GoFAR family),
+# the TensorDict losses elsewhere; true: require it; false: always the TensorDict losses.
+# Both compute the same update (tests/test_fast_path.py); docs/performance.md
+fast_path: auto
+precision: fp32            # fp32 | bf16 (autocast for the network calls; weights stay fp32)
+compile: false             # torch.compile the update (20-30 s to compile; docs/performance.md)
 lr_schedule: constant      # constant | cosine | linear: every learning rate decays to 0 at `updates`
 
 dataset:

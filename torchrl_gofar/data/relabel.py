@@ -235,21 +235,20 @@ class HindsightRelabel(Transform):
     def _rand(self, shape: torch.Size, device: torch.device) -> Tensor:
         return torch.rand(shape, device=device, generator=self.generator)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        episode = tensordict.get(self.episode_key, None)
-        step = tensordict.get(self.step_key, None)
-        if episode is None or step is None:
-            raise KeyError(
-                f"HindsightRelabel needs the {self.episode_key!r} and {self.step_key!r} columns "
-                "of an episodic dataset in the sampled batch."
-            )
-        device = self.next_achieved_goal.device
-        episode = episode.to(device)
-        step = step.to(device)
+    def draw(self, episode: Tensor, step: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The random part of relabelling, on plain tensors: ``(row, source, offset)``.
+
+        ``row`` is the storage row whose ``("next", "achieved_goal")`` is the
+        new goal (meaningless where ``source`` is ``current``), ``source`` the
+        index into :data:`STRATEGIES` and ``offset`` the goal offset. It draws
+        two uniform tensors of ``episode``'s shape from the generator, in a
+        fixed order, so the trainer's fast path
+        (:mod:`torchrl_gofar.training.fast`) relabels exactly as :meth:`forward`.
+        """
         shape = episode.shape
+        device = episode.device
         start = self.episode_start[episode]
         length = self.episode_length[episode]
-
         source = torch.searchsorted(
             self._cum_probs, self._rand(shape, device).contiguous(), right=True
         )
@@ -265,12 +264,26 @@ class HindsightRelabel(Transform):
             (u * self._num_rows).long().clamp(max=self._num_rows - 1),
             start + j,
         )
+        in_episode = (source == _FUTURE) | (source == _FINAL) | (source == _EPISODE)
+        offset = torch.where(in_episode, j + 1 - step, torch.full_like(step, -1))
+        return row, source, offset
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        episode = tensordict.get(self.episode_key, None)
+        step = tensordict.get(self.step_key, None)
+        if episode is None or step is None:
+            raise KeyError(
+                f"HindsightRelabel needs the {self.episode_key!r} and {self.step_key!r} columns "
+                "of an episodic dataset in the sampled batch."
+            )
+        device = self.next_achieved_goal.device
+        episode = episode.to(device)
+        step = step.to(device)
+        row, source, offset = self.draw(episode, step)
         new_goal = self.next_achieved_goal[row]
         keep = (source == _CURRENT).unsqueeze(-1)
         old_goal = tensordict.get(self.goal_key).to(device)
         goal = torch.where(keep, old_goal, new_goal.to(old_goal.dtype))
-        in_episode = (source == _FUTURE) | (source == _FINAL) | (source == _EPISODE)
-        offset = torch.where(in_episode, j + 1 - step, torch.full_like(step, -1))
 
         next_td = tensordict.get("next")
         next_ag = next_td.get(self.achieved_goal_key).to(device)

@@ -42,8 +42,28 @@ from torchrl.objectives.common import LossModule
 __all__ = [
     "GoalDiscriminatorLoss",
     "GoalDiscriminatorReward",
+    "discriminator_bce",
+    "gradient_penalty",
     "make_goal_discriminator",
 ]
+
+
+# The discriminator's math on plain tensors, shared by GoalDiscriminatorLoss and
+# the trainer's fast path (torchrl_gofar.training.fast).
+def discriminator_bce(logits_positive: Tensor, logits_negative: Tensor) -> Tensor:
+    """Per-pair ``-log c(g, g) - log(1 - c(ag, g))`` from the logits (numerically stable)."""
+    return F.binary_cross_entropy_with_logits(
+        logits_positive, torch.ones_like(logits_positive), reduction="none"
+    ) + F.binary_cross_entropy_with_logits(
+        logits_negative, torch.zeros_like(logits_negative), reduction="none"
+    )
+
+
+def gradient_penalty(input_grad: Tensor, target: float = 1.0) -> Tensor:
+    """Per-pair ``(||grad|| - target)^2`` (``||grad||^2`` for target 0) of ``[..., d]`` gradients."""
+    if target == 0.0:
+        return input_grad.pow(2).sum(-1)
+    return (torch.linalg.vector_norm(input_grad, dim=-1) - target).pow(2)
 
 
 def _discriminator_input_keys(
@@ -392,11 +412,7 @@ class GoalDiscriminatorLoss(LossModule):
                     achieved_goal, goal, ag_slot, goal_slot, logits_key, hint
                 )
         logits_pos, logits_neg = logits[:n], logits[n:]
-        bce = F.binary_cross_entropy_with_logits(
-            logits_pos, torch.ones_like(logits_pos), reduction="none"
-        ) + F.binary_cross_entropy_with_logits(
-            logits_neg, torch.zeros_like(logits_neg), reduction="none"
-        )
+        bce = discriminator_bce(logits_pos, logits_neg)
         loss_discriminator = self._reduce_loss(bce.reshape(batch_shape), tensordict=tensordict)
         if self._use_gradient_penalty:
             loss_gp = self.gradient_penalty_coeff * self._reduce_loss(
@@ -460,11 +476,7 @@ class GoalDiscriminatorLoss(LossModule):
                 grads = torch.autograd.grad(
                     summed_logits(*inputs), inputs, create_graph=create_graph
                 )
-        grad = torch.cat(grads, -1)
-        if self.gradient_penalty_target == 0.0:
-            return grad.pow(2).sum(-1)
-        norm = torch.linalg.vector_norm(grad, dim=-1)
-        return (norm - self.gradient_penalty_target).pow(2)
+        return gradient_penalty(torch.cat(grads, -1), self.gradient_penalty_target)
 
 
 class GoalDiscriminatorReward(TensorDictModuleBase):

@@ -35,10 +35,76 @@ from torchrl_gofar.objectives._common import (
     join_key,
 )
 
-__all__ = ["GoFARLoss"]
+__all__ = [
+    "GoFARLoss",
+    "gofar_diagnostics",
+    "gofar_dual_objective",
+    "gofar_policy_weights",
+    "squared_action_error",
+]
 
 _ACTOR_LOSSES = ("auto", "mse", "nll")
 _ACTION_REDUCTIONS = ("sum", "mean")
+
+
+# The math of GoFAR on plain tensors. GoFARLoss calls these on what its
+# networks return; the trainer's fast path (torchrl_gofar.training.fast) calls
+# them on what its fused network calls return, so both compute the same loss.
+def gofar_dual_objective(
+    value_initial: Tensor,
+    residual: Tensor,
+    divergence: FDivergence,
+    *,
+    gamma: Tensor | float,
+    dual_scale: float = 1.0,
+) -> Tensor:
+    """``(1 - gamma) E[V(s0)] + dual_scale * E[f*(y)]`` (eq. 33 / eq. 45)."""
+    return (1 - gamma) * value_initial.mean() + dual_scale * divergence.dual_term(residual)
+
+
+def gofar_policy_weights(
+    residual: Tensor, divergence: FDivergence, max_weight: float | None = None
+) -> Tensor:
+    """Detached ``d*/d^O = f*'(y)`` per transition, optionally clipped at ``max_weight``."""
+    weight = divergence.density_ratio(residual.detach())
+    if max_weight is not None:
+        weight = weight.clamp(max=max_weight)
+    return weight
+
+
+def squared_action_error(pred: Tensor, action: Tensor, reduction: str = "sum") -> Tensor:
+    """Per-transition ``(pi(s) - a)^2`` summed (Algorithm 2) or averaged (public code) over dims."""
+    sq = (pred - action).pow(2)
+    return sq.sum(-1) if reduction == "sum" else sq.mean(-1)
+
+
+def gofar_diagnostics(
+    residual: Tensor,
+    value: Tensor,
+    value_initial: Tensor,
+    weight: Tensor,
+    reward: Tensor,
+    gamma: Tensor | float,
+    quantile_levels: Tensor,
+) -> dict[str, Tensor]:
+    """GoFARLoss's detached diagnostics (see its ``out_keys``) from the loss's pieces."""
+    residual, reward = residual.detach(), reward.detach().float()
+    reward_mean = reward.mean()
+    quantiles = torch.quantile(residual.float().flatten(), quantile_levels)
+    return {
+        "residual_mean": residual.mean(),
+        "value_mean": value.detach().mean(),
+        "value_initial_mean": value_initial.detach().mean(),
+        "weight_mean": weight.mean(),
+        "weight_zero_fraction": (weight == 0).to(weight.dtype).mean(),
+        "reward_mean": reward_mean,
+        # where V settles when every residual sits at the chi^2 optimum y = -1
+        # with a target network (the s0 term aside): V = (1 + r) / (1 - gamma)
+        "value_fixed_point": (1 + reward_mean) / (1 - gamma),
+        "residual_q10": quantiles[0],
+        "residual_q50": quantiles[1],
+        "residual_q90": quantiles[2],
+    }
 
 
 class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
@@ -339,8 +405,9 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             tensordict.get(self.tensor_keys.initial), self.value_network_params
         )
         gamma = self.value_estimator.gamma.to(value_initial.dtype)
-        dual = self.divergence.dual_term(residual)
-        loss = (1 - gamma) * value_initial.mean() + self.dual_scale * dual
+        loss = gofar_dual_objective(
+            value_initial, residual, self.divergence, gamma=gamma, dual_scale=self.dual_scale
+        )
         metadata = {"value_initial_mean": value_initial.detach().mean()}
         if value is not None:
             metadata["value_mean"] = value.detach().mean()
@@ -348,10 +415,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
 
     def policy_weights(self, residual: Tensor) -> Tensor:
         """Detached ``d*/d^O`` for each transition (optionally clipped at ``max_weight``)."""
-        weight = self.divergence.density_ratio(residual.detach())
-        if self.max_weight is not None:
-            weight = weight.clamp(max=self.max_weight)
-        return weight
+        return gofar_policy_weights(residual, self.divergence, self.max_weight)
 
     def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> tuple[Tensor, dict]:
         """Weighted regression of the actor onto the data action."""
@@ -367,8 +431,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 per_sample = -log_prob
             else:
                 pred = self.actor_network(td).get(self.tensor_keys.action)
-                sq = (pred - action).pow(2)
-                per_sample = sq.sum(-1) if self.action_reduction == "sum" else sq.mean(-1)
+                per_sample = squared_action_error(pred, action, self.action_reduction)
         return (weight * per_sample).mean(), {}
 
     # -- forward -------------------------------------------------------------------
@@ -380,28 +443,19 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         loss_value, metadata = self.value_loss(tensordict, residual)
         weight = self.policy_weights(residual)
         loss_actor, _ = self.actor_loss(tensordict, weight.squeeze(-1))
-        reward_mean = tensordict.get(("next", self.tensor_keys.reward)).detach().float().mean()
-        gamma = self.value_estimator.gamma.to(reward_mean.dtype)
-        quantiles = torch.quantile(
-            residual.detach().float().flatten(), self._quantile_levels.to(residual.device)
+        reward = tensordict.get(("next", self.tensor_keys.reward))
+        gamma = self.value_estimator.gamma.to(torch.float32)
+        diagnostics = gofar_diagnostics(
+            residual,
+            value,
+            metadata["value_initial_mean"],
+            weight,
+            reward,
+            gamma,
+            self._quantile_levels.to(residual.device),
         )
         out = TensorDict(
-            {
-                "loss_value": loss_value,
-                "loss_actor": loss_actor,
-                "residual_mean": residual.detach().mean(),
-                "value_mean": value.detach().mean(),
-                "value_initial_mean": metadata["value_initial_mean"],
-                "weight_mean": weight.mean(),
-                "weight_zero_fraction": (weight == 0).to(weight.dtype).mean(),
-                "reward_mean": reward_mean,
-                # where V settles when every residual sits at the chi^2 optimum y = -1
-                # with a target network (the s0 term aside): V = (1 + r) / (1 - gamma)
-                "value_fixed_point": (1 + reward_mean) / (1 - gamma),
-                "residual_q10": quantiles[0],
-                "residual_q50": quantiles[1],
-                "residual_q90": quantiles[2],
-            },
+            {"loss_value": loss_value, "loss_actor": loss_actor, **diagnostics},
             batch_size=[],
         )
         self._clear_weakrefs(

@@ -16,6 +16,7 @@ from typing import Any
 
 from torchrl_gofar.envs.registry import available_tasks, get_task
 from torchrl_gofar.training.algorithms import available_algorithms, resolve_params
+from torchrl_gofar.training.fast import PRECISIONS
 
 __all__ = ["ConfigError", "DEFAULT_CONFIG", "DATASET_COMPOSITIONS", "resolve_config"]
 
@@ -40,8 +41,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "updates": 10_000,
     "batch_size": 512,
     "device": "cpu",
-    "num_threads": None,
+    "num_threads": 1,
     "compile": False,
+    "fast_path": "auto",
+    "precision": "fp32",
     "lr_schedule": "constant",
     "dataset": {
         "path": None,
@@ -63,8 +66,21 @@ DEFAULT_CONFIG: dict[str, Any] = {
 _LOG_BACKENDS = ("csv", "tensorboard", "wandb", "none")
 #: learning-rate schedules over the run's ``updates`` (every optimiser of the method)
 LR_SCHEDULES = ("constant", "cosine", "linear")
-#: keys a resumed run may change (they do not affect the training trajectory)
-RESUMABLE_CHANGES = ("updates", "resume", "progress", "eval.final_episodes", "dataset.workers")
+#: how updates run: "auto" takes the plain-tensor fast path where the method has one
+#: (torchrl_gofar.training.fast), true requires it, false keeps the TensorDict losses
+FAST_PATH_CHOICES = ("auto", True, False)
+#: keys a resumed run may change (they do not change what is trained; the fast
+#: path and the TensorDict path compute the same update to float rounding)
+RESUMABLE_CHANGES = (
+    "updates",
+    "resume",
+    "progress",
+    "eval.final_episodes",
+    "dataset.workers",
+    "fast_path",
+    "num_threads",
+    "compile",
+)
 
 
 def _merge(base: dict, override: Mapping, path: str = "") -> dict:
@@ -150,6 +166,10 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         _int(cfg[section], key, minimum, f"{section}.{key}")
     if cfg["dataset"]["workers"] is not None:
         _int(cfg["dataset"], "workers", 0, "dataset.workers")
+    if cfg["fast_path"] not in FAST_PATH_CHOICES:
+        raise ConfigError(f"fast_path must be auto, true or false, got {cfg['fast_path']!r}.")
+    if cfg["precision"] not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {PRECISIONS}, got {cfg['precision']!r}.")
     if cfg["lr_schedule"] not in LR_SCHEDULES:
         raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {cfg['lr_schedule']!r}.")
     if cfg["log"]["backend"] not in _LOG_BACKENDS:

@@ -31,12 +31,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from torchrl.modules import MLP
 from tqdm.auto import tqdm
 
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
 from torchrl_gofar.evaluation import METRICS, evaluate
-from torchrl_gofar.networks import normalizers_from_dataset
+from torchrl_gofar.networks import GoalConditionedMLP, normalizers_from_dataset
 from torchrl_gofar.training.algorithms import OfflineAlgorithm, build_algorithm
 from torchrl_gofar.training.config import (
     RESUMABLE_CHANGES,
@@ -45,6 +46,7 @@ from torchrl_gofar.training.config import (
     resolve_config,
 )
 from torchrl_gofar.training.datasets import prepare_dataset
+from torchrl_gofar.training.fast import autocast_context, make_fast_step
 
 __all__ = ["EVAL_COLUMNS", "RunError", "Trainer", "train"]
 
@@ -154,22 +156,47 @@ class Trainer:
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)
         self.algorithm.set_lr_schedule(cfg["lr_schedule"], cfg["updates"])
-        if cfg["compile"]:
-            # the losses' forward passes (benchmarks/training_throughput.py: +8% on
-            # one thread, +32% on two for GoFAR); compilation takes 10-20 s
-            self.algorithm.loss.forward = torch.compile(self.algorithm.loss.forward)
-            if self.algorithm.discriminator_loss is not None:
-                disc = self.algorithm.discriminator_loss
-                disc.forward = torch.compile(disc.forward)
         relabel = HindsightRelabel.from_dataset(self.dataset, **self.algorithm.relabel)
         self.replay_buffer = self.dataset.to_replay_buffer(
             cfg["batch_size"], transforms=[relabel], device=self.device
         )
+        self.stepper = self._make_stepper(relabel)
         self.update_count = 0
         self.wall_time = 0.0
         self.logger = None
         self._logger_state = None
         self.eval_rows: list[dict[str, Any]] = []
+
+    def _make_stepper(self, relabel: HindsightRelabel):
+        """The fast plain-tensor update where the method has one, else the TensorDict losses."""
+        cfg = self.cfg
+        if cfg["fast_path"] is not False:
+            step, why = make_fast_step(
+                self.algorithm,
+                self.dataset,
+                relabel,
+                cfg["batch_size"],
+                device=self.device,
+                precision=cfg["precision"],
+                compile=cfg["compile"],
+            )
+            if step is not None:
+                return step
+            if cfg["fast_path"] is True:
+                raise ConfigError(f"fast_path=true, but there is no fast path here: {why}.")
+            self.log(f"fast path not available ({why}); training with the TensorDict losses")
+        if cfg["compile"]:
+            # the losses' forward passes (benchmarks/training_throughput.py); 10-20 s to compile
+            self.algorithm.loss.forward = torch.compile(self.algorithm.loss.forward)
+            if self.algorithm.discriminator_loss is not None:
+                disc = self.algorithm.discriminator_loss
+                disc.forward = torch.compile(disc.forward)
+        return _TensorDictStep(self.algorithm, self.replay_buffer, cfg["precision"], self.device)
+
+    @property
+    def fast(self) -> bool:
+        """Whether updates run on the fast plain-tensor path."""
+        return not isinstance(self.stepper, _TensorDictStep)
 
     # ------------------------------------------------------------------ run dir
     def _check_run_dir(self) -> None:
@@ -348,10 +375,10 @@ class Trainer:
         try:
             while self.update_count < cfg["updates"]:
                 t0 = time.perf_counter()
+                step = self.stepper
                 for _ in range(self.algorithm.discriminator_due(self.update_count)):
-                    self.algorithm.discriminator_step(self.replay_buffer.sample())
-                batch = self.replay_buffer.sample()
-                stats = self.algorithm.update(batch, self.update_count)
+                    step.discriminator_step(step.sample())
+                stats = step.update(step.sample(), self.update_count)
                 self.update_count += 1
                 self.wall_time += time.perf_counter() - t0
                 window_updates += 1
@@ -408,6 +435,42 @@ class Trainer:
         }
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         return final
+
+
+class _TensorDictStep:
+    """The update through the TorchRL losses: replay-buffer batches, ``OfflineAlgorithm.update``."""
+
+    def __init__(self, algorithm: OfflineAlgorithm, replay_buffer, precision: str, device) -> None:
+        self.algorithm = algorithm
+        self.replay_buffer = replay_buffer
+        self.precision = precision
+        self.device = torch.device(device)
+        if precision != "fp32":
+            # autocast runs the matmuls in bfloat16; the networks hand float32 back, so
+            # the losses' arithmetic (residuals, squares, log-sum-exp) stays float32
+            for module in algorithm.modules():
+                if isinstance(module, (GoalConditionedMLP, MLP)):
+                    module.register_forward_hook(_float_output)
+
+    def sample(self):
+        return self.replay_buffer.sample()
+
+    def discriminator_step(self, batch):
+        with autocast_context(self.precision, self.device, cache=False):
+            return self.algorithm.discriminator_step(batch)
+
+    def update(self, batch, step: int) -> dict[str, torch.Tensor]:
+        # one context around the discriminator step, the main loss and both optimiser steps
+        with autocast_context(self.precision, self.device, cache=False):
+            return self.algorithm.update(batch, step)
+
+
+def _float_output(module, args, output):
+    if isinstance(output, torch.Tensor) and output.is_floating_point():
+        return output.float()
+    if isinstance(output, tuple):
+        return tuple(o.float() if isinstance(o, torch.Tensor) else o for o in output)
+    return output
 
 
 def _short(values: Mapping[str, float]) -> str:
