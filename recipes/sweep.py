@@ -6,6 +6,7 @@
         --dataset FetchPush=datasets/FetchPush-mix-1M -- updates=5000 eval.every=1000
 
 Every run is ``python recipes/train.py`` with ``run_dir=<root>/<task>/<algorithm>/seed<k>``
+(``--stack K``: K seeds per process, ``seeds=[...]``, one run directory each)
 and ``resume=true``, so running the same command again skips finished runs and
 continues interrupted ones from their last checkpoint. Arguments after ``--``
 are Hydra overrides passed to every run. ``--jobs`` processes run at once
@@ -43,25 +44,43 @@ def parse_datasets(items: list[str]) -> dict[str, str]:
     return out
 
 
-def plan(args, datasets: dict[str, str]) -> list[tuple[Path, list[str]]]:
+def stack_size(args) -> int:
+    """Seeds per process: ``--stack``, or for ``auto`` all seeds on a GPU and 1 on a CPU.
+
+    Stacked members equal separate runs (tests/test_stacked.py) but on a CPU they
+    bring no speed (docs/performance.md: the update is compute-bound and batched
+    matmuls are no faster), so separate processes keep the parallelism there.
+    """
+    if args.stack != "auto":
+        return max(1, int(args.stack))
+    devices = [o.split("=", 1)[1] for o in args.overrides if o.split("=", 1)[0] == "device"]
+    return len(args.seeds) if devices and devices[-1].startswith("cuda") else 1
+
+
+def plan(args, datasets: dict[str, str]) -> list[tuple[list[Path], list[str]]]:
+    """``[(member run dirs, command), ...]``: one process per run, or per group of stacked seeds."""
     threads = args.threads or max(1, (os.cpu_count() or 1) // args.jobs)
+    k = stack_size(args)
+    groups = [args.seeds[i : i + k] for i in range(0, len(args.seeds), k)]
     runs = []
-    for seed, task, algo in itertools.product(args.seeds, args.tasks, args.algorithms):
-        run_dir = Path(args.root) / task / algo / f"seed{seed}"
+    for seeds, task, algo in itertools.product(groups, args.tasks, args.algorithms):
+        dirs = [Path(args.root) / task / algo / f"seed{seed}" for seed in seeds]
         cmd = [
             sys.executable,
             str(TRAIN),
             f"algorithm={algo}",
             f"task={task}",
-            f"seed={seed}",
-            f"run_dir={run_dir}",
+            f"seed={seeds[0]}",
+            f"run_dir={dirs[0]}",
             f"num_threads={threads}",
             "resume=true",
             "progress=false",
         ]
+        if len(seeds) > 1:
+            cmd.append("seeds=[" + ",".join(map(str, seeds)) + "]")
         if task in datasets:
             cmd.append(f"dataset.path={datasets[task]}")
-        runs.append((run_dir, cmd + list(args.overrides)))
+        runs.append((dirs, cmd + list(args.overrides)))
     return runs
 
 
@@ -80,7 +99,8 @@ def finished(run_dir: Path, overrides: list[str]) -> bool:
         return False  # an unreadable final.json: let train.py say what is wrong
 
 
-def run_one(run_dir: Path, cmd: list[str]) -> tuple[Path, int, float]:
+def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
+    run_dir = dirs[0]
     run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(run_dir / "stdout.log", "a") as log:
@@ -104,6 +124,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset", action="append", default=[], metavar="TASK=PATH")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--threads", type=int, default=None, help="torch threads per run")
+    parser.add_argument(
+        "--stack",
+        default="auto",
+        help="seeds per process, trained stacked (train.py seeds=[...]); auto: all on a GPU, "
+        "1 on a CPU",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     args = parser.parse_args(argv)
     args.overrides = overrides
@@ -112,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     for o in overrides:
         if "=" not in o:
             parser.error(f"overrides after -- must be key=value, got {o!r}")
-        if o.split("=")[0].lstrip("+") in ("algorithm", "task", "seed", "run_dir"):
+        if o.split("=")[0].lstrip("+") in ("algorithm", "task", "seed", "seeds", "run_dir"):
             parser.error(
                 f"{o!r} is set by the sweep; use --algorithms / --tasks / --seeds / --root"
             )
@@ -121,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    todo = [(d, c) for d, c in runs if not finished(d, overrides)]
+    if args.stack != "auto" and not str(args.stack).isdigit():
+        parser.error(f"--stack takes a number or auto, got {args.stack!r}")
+    todo = [(d, c) for d, c in runs if not all(finished(m, overrides) for m in d)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool, tqdm(total=len(todo), unit="run") as bar:

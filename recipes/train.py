@@ -3,6 +3,7 @@
     python recipes/train.py                                  # GoFAR on FetchReach, self-collected data
     python recipes/train.py algorithm=wgcsl task=FetchPush dataset.path=datasets/FetchPush-mix-1M seed=1
     python recipes/train.py run_dir=runs/my_run resume=true  # continue from the last checkpoint
+    python recipes/train.py task=FetchPush seeds=[0,1,2,3]   # 4 seeds stacked in one process
     python recipes/train.py --multirun algorithm=gofar,gcsl seed=0,1,2   # Hydra multirun (sequential)
     python recipes/train.py --cfg job                        # print the resolved Hydra config
 
@@ -23,7 +24,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_gofar.data import DatasetError
-from torchrl_gofar.training import ConfigError, RunError, display_name, train
+from torchrl_gofar.training import ConfigError, RunError, display_name, train, train_stacked
 
 
 def format_final(final: dict) -> str:
@@ -43,12 +44,16 @@ def format_final(final: dict) -> str:
 def main(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     try:
-        final = train(config)
+        if config.get("seeds"):
+            finals = train_stacked(config)  # one run directory per seed
+        else:
+            finals = [train(config)]
     except (ConfigError, RunError, DatasetError, FileNotFoundError) as err:
         # a config / data problem, not a bug: one clear line, no traceback
         sys.exit(f"error: {err}")
-    print(format_final(final))
-    return final
+    for final in finals:
+        print(format_final(final))
+    return finals[0] if len(finals) == 1 else finals
 
 
 if __name__ == "__main__":

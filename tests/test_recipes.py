@@ -142,6 +142,26 @@ def test_sweep_runs_in_parallel_and_skips_finished_runs(cache, tmp_path):
     assert {json.loads(f.read_text())["updates"] for f in finals} == {6}
 
 
+def test_sweep_stacks_seeds_in_one_process(cache, tmp_path):
+    root = tmp_path / "stacked"
+    overrides = [o for o in tiny_overrides(cache, root) if not o.startswith("run_dir")]
+    args = [str(RECIPES / "sweep.py"), "--algorithms", "gofar", "--seeds", "0", "1"]
+    args += ["--root", str(root), "--jobs", "1", "--stack", "2", "--", *overrides]
+    dry = _run([*args[: -len(overrides) - 1], "--dry-run", "--", *overrides])
+    assert dry.returncode == 0 and dry.stdout.count("seeds=[0,1]") == 1, dry.stdout
+    done = _run(args)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "1 runs, 0 already finished" in done.stdout
+    finals = [
+        json.loads((root / "FetchReach" / "gofar" / f"seed{s}" / "final.json").read_text())
+        for s in (0, 1)
+    ]
+    assert [f["seed"] for f in finals] == [0, 1]
+    assert all(f["stacked_members"] == 2 for f in finals)
+    again = _run(args)
+    assert again.returncode == 0 and "1 runs, 1 already finished" in again.stdout
+
+
 def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
     collect_recipe = _load("collect")
     out = tmp_path / "cli"

@@ -7,6 +7,9 @@ defaults:
   - _self_
 
 seed: 0
+# several seeds in one process (stacked networks, one run directory per seed:
+# run_dir's "seed<seed>" suffix, or a literal {seed}, names each); null: one run
+seeds: null
 # gradient updates. The paper trains 400k updates (G.2), the public code 40k
 # (100 epochs x 20 cycles x 20); 10k keeps the default run under 15 min on 2 CPUs.
 updates: 10000

@@ -21,6 +21,7 @@ from torchrl_gofar.training.config import (
     resolve_config,
 )
 from torchrl_gofar.training.datasets import collect_composition, prepare_dataset
+from torchrl_gofar.training.stacked import train_stacked
 from torchrl_gofar.training.trainer import EVAL_COLUMNS, RunError, Trainer, train
 
 __all__ = [
@@ -42,4 +43,5 @@ __all__ = [
     "resolve_config",
     "resolve_params",
     "train",
+    "train_stacked",
 ]

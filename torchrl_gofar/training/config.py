@@ -38,6 +38,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "algorithm": {"name": "gofar"},
     "task": {"name": "FetchReach"},
     "seed": 0,
+    "seeds": None,
     "updates": 10_000,
     "batch_size": 512,
     "device": "cpu",
@@ -148,6 +149,13 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         raise ConfigError(str(err)) from None
 
     _int(cfg, "seed", 0)
+    seeds = cfg["seeds"]
+    if seeds is not None:
+        ok = isinstance(seeds, (list, tuple)) and len(seeds) > 0
+        ok = ok and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds)
+        if not ok or len(set(seeds)) != len(seeds):
+            raise ConfigError(f"seeds must be a list of distinct integers >= 0, got {seeds!r}.")
+        cfg["seeds"] = list(seeds)
     _int(cfg, "updates", 1)
     _int(cfg, "batch_size", 1)
     if cfg["num_threads"] is not None:

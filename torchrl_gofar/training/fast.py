@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -50,6 +50,7 @@ __all__ = [
     "PackedSampler",
     "autocast_context",
     "make_fast_step",
+    "make_stacked_step",
 ]
 
 PRECISIONS = ("fp32", "bf16")
@@ -114,8 +115,11 @@ class PackedSampler:
         relabel: HindsightRelabel,
         batch_size: int,
         device: torch.device | str = "cpu",
+        *,
+        generator: torch.Generator | None = None,
     ) -> None:
         self.device = torch.device(device)
+        self.generator = generator
         self.batch_size = int(batch_size)
         self.relabel = relabel
         data = dataset.data
@@ -144,8 +148,18 @@ class PackedSampler:
         self.episode = data.get("episode").to(self.device, torch.int64)
         self.step = data.get("step").to(self.device, torch.int64)
 
+    def share(self, relabel: HindsightRelabel, generator: torch.Generator | None) -> PackedSampler:
+        """A sampler over the same packed table with another relabel transform and RNG stream."""
+        import copy
+
+        other = copy.copy(self)  # the table and index columns are shared, not copied
+        other.relabel, other.generator = relabel, generator
+        return other
+
     def sample(self) -> FastBatch:
-        index = torch.randint(0, self.num_rows, (self.batch_size,), device=self.device)
+        index = torch.randint(
+            0, self.num_rows, (self.batch_size,), device=self.device, generator=self.generator
+        )
         rows = self.table.index_select(0, index)
         part = {name: rows[:, s] for name, s in self._slices.items()}
         episode, step = self.episode[index], self.step[index]
@@ -177,11 +191,22 @@ class PackedSampler:
 _ACTIVATIONS: dict[type, Callable[[Tensor], Tensor]] = {nn.ReLU: torch.relu, nn.Tanh: torch.tanh}
 
 
-class _Chain:
-    """An MLP ``Linear -> act -> ... -> Linear`` as its layers, evaluated with ``F.linear``.
+def _linear(x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:
+    """``x W^T + b``; with stacked weights ``[K, out, in]`` and inputs ``[K, B, in]``, per member."""
+    if w.ndim == 2:
+        return F.linear(x, w, b)
+    if b is None:
+        return torch.bmm(x, w.transpose(1, 2))
+    return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
 
-    ``weights`` are the modules' own parameters (or, for a target copy, the
-    target tensors), so an optimiser step on the module is seen here.
+
+class _Chain:
+    """An MLP ``Linear -> act -> ... -> Linear`` as its layers, evaluated with plain matmuls.
+
+    ``layers`` are the modules' own parameters (or, for a target copy, the
+    target tensors), so an optimiser step on the module is seen here. Weights
+    may carry a leading member dim ``K`` (stacked seeds); inputs are then
+    ``[K, B, in]``. Rows are always dim ``-2``.
     """
 
     def __init__(self, layers: list[tuple[Tensor, Tensor | None]], activation: type) -> None:
@@ -206,12 +231,12 @@ class _Chain:
 
     def __call__(self, x: Tensor) -> Tensor:
         for w, b in self.layers[:-1]:
-            x = self.act(F.linear(x, w, b))
+            x = self.act(_linear(x, w, b))
         w, b = self.layers[-1]
-        return F.linear(x, w, b)
+        return _linear(x, w, b)
 
     def with_input_grad(self, x: Tensor, grad_rows: slice) -> tuple[Tensor, Tensor]:
-        """``(out, d sum(out[grad_rows]) / d x[grad_rows])`` for a scalar-output MLP.
+        """``(out, d sum(out[rows]) / d x[rows])`` for a scalar-output MLP (rows: dim -2).
 
         The input gradient is the chain rule written as ordinary ops
         (``W_L^T`` back through each layer's activation derivative), so it
@@ -220,19 +245,19 @@ class _Chain:
         """
         derivatives = []
         for w, b in self.layers[:-1]:
-            z = F.linear(x, w, b)
+            z = _linear(x, w, b)
             x = self.act(z)
-            rows = x[grad_rows]
+            rows = x[..., grad_rows, :]
             if self.activation is nn.Tanh:
                 derivatives.append(1 - rows * rows)
             else:
-                derivatives.append((z[grad_rows] > 0).to(rows.dtype))
+                derivatives.append((z[..., grad_rows, :] > 0).to(rows.dtype))
         w, b = self.layers[-1]
-        out = F.linear(x, w, b)
-        if w.shape[0] != 1:
+        out = _linear(x, w, b)
+        if w.shape[-2] != 1:
             raise Unsupported("the input gradient is written for a scalar-output network")
         n = grad_rows.stop - grad_rows.start
-        grad = w.expand(n, w.shape[1]).to(x.dtype)
+        grad = w.expand(*w.shape[:-2], n, w.shape[-1]).to(x.dtype)
         for (w_in, _), deriv in zip(reversed(self.layers[:-1]), reversed(derivatives), strict=True):
             grad = (grad * deriv) @ w_in.to(grad.dtype)
         return out, grad
@@ -271,21 +296,18 @@ class _GoalNet:
         return self.output((chain or self.chain)(self.inputs(observation, goal)))
 
 
-def _target_chain(chain: _Chain, module: nn.Module, target_params) -> _Chain:
-    """The chain of ``module`` with its weights read from a TorchRL target-params TensorDict."""
+def _target_tensors(chain: _Chain, module: nn.Module, target_params) -> list[tuple]:
+    """The target copies of ``chain``'s weights in a TorchRL target-params TensorDict."""
     names = {id(p): n for n, p in module.named_parameters()}
     layers = []
     for w, b in chain.layers:
         pair = []
         for t in (w, b):
-            if t is None:
-                pair.append(None)
-                continue
             # TorchRL keys a TensorDictModule's parameters under "module"
-            key = ("module", *names[id(t)].split("."))
-            pair.append(target_params.get(key))
+            key = None if t is None else ("module", *names[id(t)].split("."))
+            pair.append(None if key is None else target_params.get(key))
         layers.append(tuple(pair))
-    return chain.with_weights(layers)
+    return layers
 
 
 def _tensordict_module(module) -> nn.Module:
@@ -295,24 +317,37 @@ def _tensordict_module(module) -> nn.Module:
     return inner
 
 
+def _rows(x: Tensor, start: int, stop: int | None = None) -> Tensor:
+    return x[..., start:stop, :]
+
+
 # --------------------------------------------------------------------------- GoFAR
 
 
 class FastGoFARStep:
     """GoFAR's update (every variant with a deterministic actor) on plain tensors.
 
-    Built by :func:`make_fast_step`; ``sample`` / ``discriminator_step`` /
-    ``update`` mirror the :class:`~torchrl_gofar.training.OfflineAlgorithm`
-    methods the trainer calls.
+    Built by :func:`make_fast_step` for one run, or by
+    :func:`make_stacked_step` for K runs trained in one process: then each
+    network's weights are stacked ``[K, ...]`` (one batched matmul per layer
+    for all members), every member has its own batches (its own RNG stream),
+    its own loss and its own Adam state (Adam is elementwise, so one fused
+    Adam over the stacked tensors is K independent Adams), and
+    :meth:`sync_to_members` writes the weights and optimiser states back into
+    the members' own modules and optimisers for evaluation and checkpoints.
+
+    ``sample`` / ``discriminator_step`` / ``update`` mirror the
+    :class:`~torchrl_gofar.training.OfflineAlgorithm` methods the trainer calls.
     """
 
     def __init__(
         self,
-        algorithm,
-        sampler: PackedSampler,
+        algorithms: list,
+        samplers: list[PackedSampler],
         *,
         precision: str = "fp32",
         compile: bool = False,
+        generators: list[torch.Generator | None] | None = None,
     ) -> None:
         from torchrl_gofar.objectives import (
             GoalDiscriminatorLoss,
@@ -320,21 +355,28 @@ class FastGoFARStep:
             GoFARLoss,
         )
 
-        loss = algorithm.loss
-        if not isinstance(loss, GoFARLoss):
-            raise Unsupported(f"{type(loss).__name__} is not a GoFARLoss")
+        if len(algorithms) != len(samplers) or not algorithms:
+            raise ValueError("one sampler per algorithm")
+        self.algorithms = list(algorithms)
+        self.samplers = list(samplers)
+        self.members = len(algorithms) if len(algorithms) > 1 else None
+        self.generators = list(generators) if generators else [None] * len(algorithms)
+        self.precision = precision
+        self.device = samplers[0].device
+        algorithm = self.algorithm = algorithms[0]
+        loss = self.loss = algorithm.loss
+        for a in algorithms:
+            if not isinstance(a.loss, GoFARLoss):
+                raise Unsupported(f"{type(a.loss).__name__} is not a GoFARLoss")
         if loss.actor_loss_type != "mse":
             raise Unsupported("probabilistic actors (actor_loss='nll') use the TensorDict path")
-        self.algorithm = algorithm
-        self.sampler = sampler
-        self.precision = precision
-        self.device = sampler.device
-        self.loss = loss
         self.actor = _GoalNet(_tensordict_module(loss.actor_network))
         value_module = _tensordict_module(loss.value_network)
         self.value = _GoalNet(value_module)
         self.target_value = (
-            _target_chain(self.value.chain, value_module, loss.target_value_network_params)
+            self.value.chain.with_weights(
+                _target_tensors(self.value.chain, value_module, loss.target_value_network_params)
+            )
             if loss.delay_value
             else None
         )
@@ -361,53 +403,205 @@ class FastGoFARStep:
             self.use_gp = disc_loss._use_gradient_penalty
         elif algorithm.reward is not None:
             raise Unsupported("a reward module without a discriminator loss")
+        self.optimizer = algorithm.optimizer
+        self.discriminator_optimizer = algorithm.discriminator_optimizer
+        if self.members is not None:
+            self._stack()
         self._disc_losses = self._discriminator_losses
         self._main = self._main_losses
         if compile:
             self._disc_losses = torch.compile(self._discriminator_losses, dynamic=False)
             self._main = torch.compile(self._main_losses, dynamic=False)
-        self._last_disc: dict[str, Tensor] | None = None
+        self._last_disc: list[dict[str, Tensor]] | None = None
+
+    # -- stacked members ------------------------------------------------------------
+    def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
+        loss = algorithm.loss
+        value_module = _tensordict_module(loss.value_network)
+        chains = {
+            "actor": _Chain.from_module(_tensordict_module(loss.actor_network).mlp).layers,
+            "value": _Chain.from_module(value_module.mlp).layers,
+        }
+        if loss.delay_value:
+            chains["target_value"] = _target_tensors(
+                _Chain.from_module(value_module.mlp), value_module, loss.target_value_network_params
+            )
+        if algorithm.discriminator_loss is not None:
+            net = algorithm.discriminator_loss.discriminator_network
+            chains["disc"] = _Chain.from_module(_tensordict_module(net)).layers
+        return chains
+
+    def _stack(self) -> None:
+        """Stacked copies of every member's weights, with their own fused Adam optimisers."""
+        first = self.algorithms[0]
+        ref_norms = {k: v for k, v in first.state_dict().items() if "normalizer" in k}
+        for a in self.algorithms[1:]:
+            state = a.state_dict()
+            if any(not torch.equal(state[k], v) for k, v in ref_norms.items()):
+                raise Unsupported("stacked members must share their normaliser statistics")
+            if [g["lr"] for g in a.optimizer.param_groups] != [
+                g["lr"] for g in first.optimizer.param_groups
+            ]:
+                raise Unsupported("stacked members must share their learning rates")
+        per_member = [self._member_chains(a) for a in self.algorithms]
+        self._member_layers = per_member
+        stacked: dict[str, list[tuple]] = {}
+        for name in per_member[0]:
+            # online weights are the stacked optimiser's leaves; targets are plain tensors
+            make = nn.Parameter if name != "target_value" else (lambda t: t)
+            layers = []
+            for i, (_, b) in enumerate(per_member[0][name]):
+                ws = make(torch.stack([m[name][i][0].detach() for m in per_member]).clone())
+                bs = None
+                if b is not None:
+                    bs = make(torch.stack([m[name][i][1].detach() for m in per_member]).clone())
+                layers.append((ws, bs))
+            stacked[name] = layers
+        self._stacked = stacked
+        self.actor.chain = self.actor.chain.with_weights(stacked["actor"])
+        self.value.chain = self.value.chain.with_weights(stacked["value"])
+        if "target_value" in stacked:
+            self.target_value = self.target_value.with_weights(stacked["target_value"])
+        if self.disc is not None:
+            self.disc = self.disc.with_weights(stacked["disc"])
+
+        def params(name):
+            return [t for pair in stacked[name] for t in pair if t is not None]
+
+        # the members' own groups: actor at lr_actor, value at lr_critic (same order)
+        lrs = [g["lr"] for g in first.optimizer.param_groups]
+        groups = [
+            {"params": params("actor"), "lr": lrs[0]},
+            {"params": params("value"), "lr": lrs[1]},
+        ]
+        self.optimizer = torch.optim.Adam(groups, fused=True)
+        if self.disc is not None:
+            lr = first.discriminator_optimizer.param_groups[0]["lr"]
+            self.discriminator_optimizer = torch.optim.Adam(
+                [{"params": params("disc"), "lr": lr}], fused=True
+            )
+        self._load_optimizer_states()
+
+    def _pairs(self, name: str, member: int):
+        """(stacked tensor, the member's own tensor) for every tensor of network ``name``."""
+        for (ws, bs), (w, b) in zip(
+            self._stacked[name], self._member_layers[member][name], strict=True
+        ):
+            yield ws, w
+            if bs is not None:
+                yield bs, b
+
+    def _optimizer_pairs(self):
+        yield self.optimizer, lambda a: a.optimizer, ("actor", "value")
+        if self.disc is not None:
+            yield self.discriminator_optimizer, lambda a: a.discriminator_optimizer, ("disc",)
+
+    def _load_optimizer_states(self) -> None:
+        # resumed members: gather their Adam moments into the stacked optimisers
+        members = range(self.members)
+        for opt, member_opt, names in self._optimizer_pairs():
+            for name in names:
+                pairs = [list(self._pairs(name, k)) for k in members]
+                for i, (ws, _) in enumerate(pairs[0]):
+                    rows = [
+                        member_opt(self.algorithms[k]).state.get(pairs[k][i][1]) for k in members
+                    ]
+                    if not any(rows):
+                        continue  # a fresh start
+                    if not all(rows) or len({int(r["step"]) for r in rows}) != 1:
+                        raise Unsupported("stacked members must resume from the same update")
+                    opt.state[ws] = {
+                        "step": rows[0]["step"].clone(),
+                        "exp_avg": torch.stack([r["exp_avg"] for r in rows]).clone(),
+                        "exp_avg_sq": torch.stack([r["exp_avg_sq"] for r in rows]).clone(),
+                    }
+
+    @torch.no_grad()
+    def sync_to_members(self) -> None:
+        """Write the stacked weights, targets and Adam states into every member."""
+        if self.members is None:
+            return
+        for k, algorithm in enumerate(self.algorithms):
+            for name in self._stacked:
+                for ws, w in self._pairs(name, k):
+                    w.copy_(ws[k])
+            for opt, member_opt, names in self._optimizer_pairs():
+                own = member_opt(algorithm)
+                for name in names:
+                    for ws, w in self._pairs(name, k):
+                        state = opt.state.get(ws)
+                        if state:
+                            own.state[w] = {
+                                "step": state["step"].clone(),
+                                "exp_avg": state["exp_avg"][k].clone(),
+                                "exp_avg_sq": state["exp_avg_sq"][k].clone(),
+                            }
+
+    def _soft_update(self) -> None:
+        if self.members is None:
+            self.algorithm.target_updater.step()
+            return
+        weight = 1 - self.algorithm.target_updater.eps  # SoftUpdate's lerp weight (tau)
+        with torch.no_grad():
+            for (wt, bt), (w, b) in zip(
+                self._stacked["target_value"], self._stacked["value"], strict=True
+            ):
+                wt.lerp_(w, weight)
+                if bt is not None:
+                    bt.lerp_(b, weight)
 
     # -- the pieces -------------------------------------------------------------
     def sample(self) -> FastBatch:
-        return self.sampler.sample()
+        if self.members is None:
+            return self.samplers[0].sample()
+        batches = [s.sample() for s in self.samplers]
+        return FastBatch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
+
+    def _split(self, x: Tensor) -> list[Tensor]:
+        return [x] if self.members is None else list(x.unbind(0))
 
     def _discriminator_losses(
         self, achieved_goal: Tensor, goal: Tensor, eps: Tensor
-    ) -> tuple[Tensor, dict[str, Tensor]]:
+    ) -> tuple[Tensor, list[dict[str, Tensor]]]:
         from torchrl_gofar.objectives.discriminator import discriminator_bce, gradient_penalty
 
         ag, g = self.disc_norm(achieved_goal), self.disc_norm(goal)
-        n = ag.shape[0]
+        n = ag.shape[-2]
         # positives (g, g), data pairs (ag, g) and interpolates, in one call
         pairs = [torch.cat([g, g], -1), torch.cat([ag, g], -1)]
         if self.use_gp:
             pairs.append(torch.cat([eps * g + (1 - eps) * ag, g], -1))
-        x = torch.cat(pairs, 0)
+        x = torch.cat(pairs, -2)
         with autocast_context(self.precision, self.device):
             if self.use_gp:
                 logits, grad = self.disc.with_input_grad(x, slice(2 * n, 3 * n))
             else:
                 logits, grad = self.disc(x), None
-        logits = logits.float().reshape(-1)
-        pos, neg = logits[:n], logits[n : 2 * n]
-        loss = discriminator_bce(pos, neg).mean()
-        if grad is not None:
-            loss_gp = self.gp_coeff * gradient_penalty(grad.float(), self.gp_target).mean()
-        else:
-            loss_gp = torch.zeros_like(loss)
-        pos, neg = pos.detach(), neg.detach()
-        stats = {
-            "loss_discriminator": loss.detach(),
-            "loss_gradient_penalty": loss_gp.detach(),
-            "accuracy_positive": (pos > 0).float().mean(),
-            "accuracy_negative": (neg < 0).float().mean(),
-            "logits_positive": pos.mean(),
-            "logits_negative": neg.mean(),
-        }
-        return loss + loss_gp, stats
+        logits = logits.float().squeeze(-1)
+        grads = self._split(grad) if grad is not None else None
+        total, stats = 0, []
+        for k, member_logits in enumerate(self._split(logits)):
+            pos, neg = member_logits[:n], member_logits[n : 2 * n]
+            loss = discriminator_bce(pos, neg).mean()
+            if grads is not None:
+                loss_gp = self.gp_coeff * gradient_penalty(grads[k].float(), self.gp_target).mean()
+            else:
+                loss_gp = torch.zeros_like(loss)
+            total = total + loss + loss_gp
+            pos, neg = pos.detach(), neg.detach()
+            stats.append(
+                {
+                    "loss_discriminator": loss.detach(),
+                    "loss_gradient_penalty": loss_gp.detach(),
+                    "accuracy_positive": (pos > 0).float().mean(),
+                    "accuracy_negative": (neg < 0).float().mean(),
+                    "logits_positive": pos.mean(),
+                    "logits_negative": neg.mean(),
+                }
+            )
+        return total, stats
 
-    def _main_losses(self, b: FastBatch) -> tuple[Tensor, dict[str, Tensor]]:
+    def _main_losses(self, b: FastBatch) -> tuple[Tensor, list[dict[str, Tensor]]]:
         from torchrl_gofar.objectives.gofar import (
             gofar_diagnostics,
             gofar_dual_objective,
@@ -416,7 +610,7 @@ class FastGoFARStep:
         )
 
         loss = self.loss
-        n = b.observation.shape[0]
+        n = b.observation.shape[-2]
         with autocast_context(self.precision, self.device):
             if self.disc is not None:
                 with torch.no_grad():
@@ -428,11 +622,11 @@ class FastGoFARStep:
             states = [b.observation, b.initial_observation]
             if self.target_value is None:
                 states.append(b.next_observation)
-            goals = b.goal.repeat(len(states), 1)
-            values = self.value(torch.cat(states, 0), goals).float()
-            value, value_initial = values[:n], values[n : 2 * n]
+            goals = torch.cat([b.goal] * len(states), -2)
+            values = self.value(torch.cat(states, -2), goals).float()
+            value, value_initial = _rows(values, 0, n), _rows(values, n, 2 * n)
             if self.target_value is None:
-                next_value = values[2 * n :]
+                next_value = _rows(values, 2 * n)
             else:
                 with torch.no_grad():
                     next_value = self.value(
@@ -440,60 +634,76 @@ class FastGoFARStep:
                     ).float()
             pred = self.actor(b.observation, b.goal).float()
         residual = reward + self.gamma * b.not_terminated * next_value - value
-        loss_value = gofar_dual_objective(
-            value_initial, residual, loss.divergence, gamma=self.gamma, dual_scale=loss.dual_scale
-        )
-        weight = gofar_policy_weights(residual, loss.divergence, loss.max_weight)
         per_sample = squared_action_error(pred, b.action, loss.action_reduction)
-        loss_actor = (weight.squeeze(-1) * per_sample).mean()
-        stats = {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach()}
-        stats.update(
-            gofar_diagnostics(
-                residual,
-                value,
-                value_initial,
-                weight,
-                reward,
-                self.gamma,
-                loss._quantile_levels.to(residual.device),
+        total, stats = 0, []
+        split = self._split
+        levels = loss._quantile_levels.to(residual.device)
+        for r, y, v, v0, e in zip(
+            split(reward), split(residual), split(value), split(value_initial), split(per_sample),
+            strict=True,
+        ):  # fmt: skip
+            # per member: a normalised divergence (KL's log-mean-exp) is over its own batch
+            w = gofar_policy_weights(y, loss.divergence, loss.max_weight)
+            loss_value = gofar_dual_objective(
+                v0, y, loss.divergence, gamma=self.gamma, dual_scale=loss.dual_scale
             )
-        )
-        return loss_value + loss_actor, stats
+            loss_actor = (w.squeeze(-1) * e).mean()
+            total = total + loss_value + loss_actor
+            member = {"loss_value": loss_value.detach(), "loss_actor": loss_actor.detach()}
+            member.update(gofar_diagnostics(y, v, v0, w, r, self.gamma, levels))
+            stats.append(member)
+        return total, stats
 
     # -- the trainer's interface ------------------------------------------------
-    def discriminator_step(self, batch: FastBatch) -> dict[str, Tensor] | None:
+    def _eps(self, n: int) -> Tensor:
+        # drawn outside the compiled region, from each member's stream, as GoalDiscriminatorLoss
+        eps = [torch.rand(n, 1, device=self.device, generator=g) for g in self.generators]
+        return eps[0] if self.members is None else torch.stack(eps)
+
+    def discriminator_step(self, batch: FastBatch):
         if self.disc is None:
             return None
-        # drawn outside the compiled region: the eager RNG stream, as GoalDiscriminatorLoss
-        eps = torch.rand(batch.goal.shape[0], 1, device=self.device)
+        eps = self._eps(batch.goal.shape[-2])
         total, stats = self._disc_losses(batch.achieved_goal, batch.goal, eps)
-        opt = self.algorithm.discriminator_optimizer
+        opt = self.discriminator_optimizer
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
         self._last_disc = stats
-        return stats
+        return stats[0] if self.members is None else stats
 
-    def update(self, batch: FastBatch, step: int) -> dict[str, Tensor]:
+    def update(self, batch: FastBatch, step: int):
+        """One update; the stats of the run (a list of K dicts for stacked members)."""
         algo = self.algorithm
-        algo._apply_lr_schedule(step)
+        for a in self.algorithms:
+            a._apply_lr_schedule(step)
+        if self.members is not None and algo.lr_schedule != "constant":
+            for opt, member_opt, _ in self._optimizer_pairs():
+                for group, own in zip(opt.param_groups, member_opt(algo).param_groups, strict=True):
+                    group["lr"] = own["lr"]
         if algo.discriminator_cycle is None:
             self.discriminator_step(batch)
         disc = self._last_disc
         total, stats = self._main(batch)
-        algo.optimizer.zero_grad(set_to_none=True)
+        self.optimizer.zero_grad(set_to_none=True)
         total.backward()
-        algo.optimizer.step()
+        self.optimizer.step()
         if algo.target_updater is not None and (step + 1) % algo.target_update_every == 0:
-            algo.target_updater.step()
+            self._soft_update()
         if disc is not None:
-            stats.update({f"discriminator/{k}": v for k, v in disc.items()})
-        return stats
+            for member, d in zip(stats, disc, strict=True):
+                member.update({f"discriminator/{k}": v for k, v in d.items()})
+        return stats[0] if self.members is None else stats
 
 
 # --------------------------------------------------------------------------- factory
 
-_FAST_STEPS: dict[str, type] = {}
+
+def _check_method(algorithm) -> None:
+    from torchrl_gofar.objectives import GoFARLoss
+
+    if not isinstance(algorithm.loss, GoFARLoss):
+        raise Unsupported(f"no fast path for {algorithm.name} ({type(algorithm.loss).__name__})")
 
 
 def make_fast_step(
@@ -505,23 +715,56 @@ def make_fast_step(
     device: torch.device | str = "cpu",
     precision: str = "fp32",
     compile: bool = False,
-) -> tuple[Any | None, str]:
+) -> tuple[FastGoFARStep | None, str]:
     """``(step, reason)``: the fast update of ``algorithm``, or ``(None, why not)``.
 
     Covered: the GoFAR family (``gofar``, ``gofar_her``, ``gofar_binary``,
     ``gofar_kl``, ``gofar_paper``; any f-divergence) built by
     :func:`~torchrl_gofar.training.build_algorithm`.
     """
-    from torchrl_gofar.objectives import GoFARLoss
-
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
     try:
-        if not isinstance(algorithm.loss, GoFARLoss):
-            raise Unsupported(
-                f"no fast path for {algorithm.name} ({type(algorithm.loss).__name__})"
-            )
+        _check_method(algorithm)
         sampler = PackedSampler(dataset, relabel, batch_size, device)
-        return FastGoFARStep(algorithm, sampler, precision=precision, compile=compile), ""
+        return FastGoFARStep([algorithm], [sampler], precision=precision, compile=compile), ""
+    except Unsupported as why:
+        return None, str(why)
+
+
+def make_stacked_step(
+    algorithms: list,
+    dataset,
+    relabels: list[HindsightRelabel],
+    batch_size: int,
+    generators: list[torch.Generator],
+    *,
+    device: torch.device | str = "cpu",
+    precision: str = "fp32",
+    compile: bool = False,
+) -> tuple[FastGoFARStep | None, str]:
+    """K members (same method and config, different seeds) trained as one stacked step.
+
+    Member ``k`` samples and draws its gradient-penalty interpolates from
+    ``generators[k]`` only (its relabel transform is pointed at it too), so it
+    sees the batches a separate run with that RNG state would see.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+    try:
+        samplers: list[PackedSampler] = []
+        for algorithm, relabel, generator in zip(algorithms, relabels, generators, strict=True):
+            _check_method(algorithm)
+            relabel.generator = generator
+            if samplers:
+                samplers.append(samplers[0].share(relabel, generator))
+            else:
+                samplers.append(
+                    PackedSampler(dataset, relabel, batch_size, device, generator=generator)
+                )
+        step = FastGoFARStep(
+            algorithms, samplers, precision=precision, compile=compile, generators=generators
+        )
+        return step, ""
     except Unsupported as why:
         return None, str(why)

@@ -136,8 +136,24 @@ class Trainer:
     for scripts and benchmarks that need them.
     """
 
-    def __init__(self, config: Mapping[str, Any] | None = None, *, log: Callable = print) -> None:
+    def __init__(
+        self,
+        config: Mapping[str, Any] | None = None,
+        *,
+        log: Callable = print,
+        build_stepper: bool = True,
+    ) -> None:
         self.cfg = resolve_config(config)
+        if self.cfg["seeds"] is not None:
+            raise ConfigError(
+                "a Trainer is one run; train several seeds in one process with "
+                "torchrl_gofar.training.train_stacked (recipes/train.py does for seeds=[...])."
+            )
+        #: the torch RNG stream of this run's training (None: the global one). Members of
+        #: a stacked run each have their own; checkpoints save it as the "torch" state.
+        self.generator: torch.Generator | None = None
+        #: how many runs share this process's update (train_stacked), for final.json
+        self.stacked_with = 1
         self.log = log
         cfg = self.cfg
         self.run_dir = Path(cfg["run_dir"])
@@ -157,10 +173,11 @@ class Trainer:
         ).to(self.device)
         self.algorithm.set_lr_schedule(cfg["lr_schedule"], cfg["updates"])
         relabel = HindsightRelabel.from_dataset(self.dataset, **self.algorithm.relabel)
+        self.relabel = relabel
         self.replay_buffer = self.dataset.to_replay_buffer(
             cfg["batch_size"], transforms=[relabel], device=self.device
         )
-        self.stepper = self._make_stepper(relabel)
+        self.stepper = self._make_stepper(relabel) if build_stepper else None
         self.update_count = 0
         self.wall_time = 0.0
         self.logger = None
@@ -248,7 +265,7 @@ class Trainer:
             "update": self.update_count,
             "wall_time_s": self.wall_time,
             "algorithm": self.algorithm.training_state(),
-            "rng": _rng_state(),
+            "rng": self._rng_state(),
             "eval_rows": len(self.eval_rows),
             "config": self.cfg,
         }
@@ -277,11 +294,19 @@ class Trainer:
             ) from err
         self.algorithm.load_training_state(state["algorithm"])
         _set_rng_state(state["rng"])
+        if self.generator is not None:
+            self.generator.set_state(state["rng"]["torch"])
         self.update_count = int(state["update"])
         self.wall_time = float(state["wall_time_s"])
         self._logger_state = state.get("logger")
         self._truncate_eval_csv(int(state["eval_rows"]))
         return True
+
+    def _rng_state(self) -> dict[str, Any]:
+        state = _rng_state()
+        if self.generator is not None:
+            state["torch"] = self.generator.get_state()  # the stream this run trains from
+        return state
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, episodes: int) -> dict[str, float]:
@@ -340,6 +365,30 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def run(self) -> dict[str, Any]:
+        final = self.start()
+        if final is not None:
+            return final
+        return self.run_started()
+
+    def run_started(self) -> dict[str, Any]:
+        """The loop and the final evaluation, after :meth:`start`."""
+        if self.stepper is None:
+            self.stepper = self._make_stepper(self.relabel)
+        try:
+            while self.update_count < self.cfg["updates"]:
+                t0 = time.perf_counter()
+                step = self.stepper
+                for _ in range(self.algorithm.discriminator_due(self.update_count)):
+                    step.discriminator_step(step.sample())
+                stats = step.update(step.sample(), self.update_count)
+                self.record(stats, time.perf_counter() - t0)
+        finally:
+            self.close()
+        return self.finish()
+
+    # The loop's pieces, also driven by train_stacked for K members in one process.
+    def start(self) -> dict[str, Any] | None:
+        """Resume if asked, write config.yaml, open the logger; ``final.json`` if already done."""
         cfg = self.cfg
         final_path = self.run_dir / "final.json"
         resumed = cfg["resume"] and self.load_checkpoint()
@@ -359,10 +408,8 @@ class Trainer:
         self._open_logger()
         if resumed:
             self.log(f"resumed {self.run_dir} at update {self.update_count}")
-
-        e, ckpt_every, log_every = cfg["eval"], cfg["checkpoint"]["every"], cfg["log"]["every"]
-        last_eval: dict[str, Any] | None = None
-        bar = tqdm(
+        self._last_eval: dict[str, Any] | None = None
+        self._bar = tqdm(
             total=cfg["updates"],
             initial=self.update_count,
             disable=not cfg["progress"],
@@ -370,38 +417,48 @@ class Trainer:
             unit="upd",
             dynamic_ncols=True,
         )
-        stats: dict[str, torch.Tensor] = {}
-        window_start, window_updates = time.perf_counter(), 0
-        try:
-            while self.update_count < cfg["updates"]:
-                t0 = time.perf_counter()
-                step = self.stepper
-                for _ in range(self.algorithm.discriminator_due(self.update_count)):
-                    step.discriminator_step(step.sample())
-                stats = step.update(step.sample(), self.update_count)
-                self.update_count += 1
-                self.wall_time += time.perf_counter() - t0
-                window_updates += 1
-                bar.update(1)
-                k = self.update_count
-                if k % log_every == 0:
-                    elapsed = time.perf_counter() - window_start
-                    values = {key: float(v) for key, v in stats.items()}  # one sync per window
-                    values["updates_per_s"] = window_updates / max(elapsed, 1e-9)
-                    self._log_scalars("train", values)
-                    window_start, window_updates = time.perf_counter(), 0
-                    if last_eval is None:
-                        bar.set_postfix(loss=_short(values))
-                if k % e["every"] == 0 and k < cfg["updates"]:
-                    last_eval = self.evaluate(e["episodes"])
-                    self._append_eval(last_eval)
-                    self._log_scalars("eval", {m: last_eval[m] for m in METRICS})
-                    bar.set_postfix(success=f"{last_eval['success_rate']:.2f}")
-                if k % ckpt_every == 0 and k < cfg["updates"]:
-                    self.save_checkpoint()
-        finally:
-            bar.close()
+        self._window = (time.perf_counter(), 0)
+        return None
 
+    def reads_weights_after(self, update: int) -> bool:
+        """Whether :meth:`record` of ``update`` evaluates or checkpoints (reads the weights)."""
+        cfg = self.cfg
+        every = (cfg["eval"]["every"], cfg["checkpoint"]["every"])
+        return update < cfg["updates"] and any(update % e == 0 for e in every)
+
+    def record(self, stats: Mapping[str, torch.Tensor], seconds: float) -> None:
+        """Count one update that took ``seconds``; log, evaluate and checkpoint on schedule."""
+        cfg = self.cfg
+        e, ckpt_every, log_every = cfg["eval"], cfg["checkpoint"]["every"], cfg["log"]["every"]
+        self.update_count += 1
+        self.wall_time += seconds
+        start, updates = self._window
+        self._window = (start, updates + 1)
+        self._bar.update(1)
+        k = self.update_count
+        if k % log_every == 0:
+            elapsed = time.perf_counter() - start
+            values = {key: float(v) for key, v in stats.items()}  # one sync per window
+            values["updates_per_s"] = (updates + 1) / max(elapsed, 1e-9)
+            self._log_scalars("train", values)
+            self._window = (time.perf_counter(), 0)
+            if self._last_eval is None:
+                self._bar.set_postfix(loss=_short(values))
+        if k % e["every"] == 0 and k < cfg["updates"]:
+            self._last_eval = self.evaluate(e["episodes"])
+            self._append_eval(self._last_eval)
+            self._log_scalars("eval", {m: self._last_eval[m] for m in METRICS})
+            self._bar.set_postfix(success=f"{self._last_eval['success_rate']:.2f}")
+        if k % ckpt_every == 0 and k < cfg["updates"]:
+            self.save_checkpoint()
+
+    def close(self) -> None:
+        self._bar.close()
+
+    def finish(self) -> dict[str, Any]:
+        """The final evaluation and ``final.json``."""
+        cfg, e = self.cfg, self.cfg["eval"]
+        final_path = self.run_dir / "final.json"
         last = self.eval_rows[-1] if self.eval_rows else None
         if last and last["update"] == self.update_count and last["episodes"] == e["final_episodes"]:
             final_eval = last  # finished before an interruption; do not evaluate twice
@@ -433,6 +490,8 @@ class Trainer:
                 "device": str(self.device),
             },
         }
+        if self.stacked_with > 1:
+            final["stacked_members"] = self.stacked_with
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         return final
 

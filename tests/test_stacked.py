@@ -1,0 +1,125 @@
+"""Stacked seeds: K members trained in one process are K ordinary runs.
+
+K=2 stacked members must end with the weights of 2 separate runs with the same
+seeds (same batches, same losses) to float tolerance, write the same files, and
+resume exactly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_gofar.data import collect
+from torchrl_gofar.training import ConfigError, train, train_stacked
+from torchrl_gofar.training.stacked import member_run_dirs
+from torchrl_gofar.training.trainer import CHECKPOINT
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("cache")
+    collect(
+        "FetchReach",
+        "random",
+        num_episodes=10,
+        seed=0,
+        num_workers=0,
+        progress=False,
+        path=root / "FetchReach-random-500-seed0",
+    )
+    return root
+
+
+def _config(cache: Path, algorithm: str = "gofar", updates: int = 25, **algo) -> dict:
+    return {
+        "algorithm": {"name": algorithm, "hidden": [64, 64], **algo},
+        "updates": updates,
+        "batch_size": 64,
+        "dataset": {"transitions": 500, "cache_dir": str(cache)},
+        "eval": {"every": 10, "episodes": 2, "final_episodes": 2, "num_envs": 1},
+        "checkpoint": {"every": 10},
+        "log": {"backend": "none"},
+        "progress": False,
+    }
+
+
+def _weights(run_dir: Path) -> dict[str, torch.Tensor]:
+    state = torch.load(run_dir / CHECKPOINT, weights_only=True)
+    return state["algorithm"]["modules"]
+
+
+def _gap(a: dict, b: dict) -> float:
+    return max(
+        float((x - b[k]).abs().max() / x.abs().max().clamp_min(1e-6))
+        for k, x in a.items()
+        if x.is_floating_point()
+    )
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "options"),
+    [("gofar", {}), ("gofar", {"discriminator_schedule": "cycle"}), ("gofar_kl", {})],
+)
+def test_stacked_members_equal_separate_runs(cache, tmp_path, algorithm, options):
+    torch.set_num_threads(1)
+    cfg = _config(cache, algorithm, **options)
+    separate = [
+        train({**cfg, "seed": s, "run_dir": str(tmp_path / "sep" / f"seed{s}")}, log=print)
+        for s in (0, 1)
+    ]
+    stacked = train_stacked({**cfg, "run_dir": str(tmp_path / "stk" / "seed0")}, [0, 1], log=print)
+    assert [f["seed"] for f in stacked] == [0, 1]
+    assert all(f["stacked_members"] == 2 for f in stacked)
+    for s in (0, 1):
+        sep, stk = tmp_path / "sep" / f"seed{s}", tmp_path / "stk" / f"seed{s}"
+        assert _gap(_weights(sep), _weights(stk)) < 1e-4
+        # the same evaluations at the same updates (a 2-episode eval of near-equal weights)
+        rows = [
+            (stk / "eval.csv").read_text().splitlines(),
+            (sep / "eval.csv").read_text().splitlines(),
+        ]
+        assert [r.split(",")[0] for r in rows[0]] == [r.split(",")[0] for r in rows[1]]
+    # the two members are different runs
+    assert _gap(_weights(tmp_path / "stk" / "seed0"), _weights(tmp_path / "stk" / "seed1")) > 1e-2
+    assert separate[0]["updates"] == stacked[0]["updates"] == 25
+
+
+def test_stacked_resume_is_exact(cache, tmp_path):
+    torch.set_num_threads(1)
+    full = train_stacked(
+        {**_config(cache), "run_dir": str(tmp_path / "a" / "seed0")}, [0, 1], log=print
+    )
+    part = {**_config(cache, updates=10), "run_dir": str(tmp_path / "b" / "seed0")}
+    train_stacked(part, [0, 1], log=print)
+    resumed = train_stacked({**part, "updates": 25, "resume": True}, [0, 1], log=print)
+    assert [f["updates"] for f in resumed] == [25, 25] == [f["updates"] for f in full]
+    for s in (0, 1):
+        a, b = _weights(tmp_path / "a" / f"seed{s}"), _weights(tmp_path / "b" / f"seed{s}")
+        assert _gap(a, b) == 0.0
+    # and a stacked member resumes alone, as an ordinary run
+    alone = {**_config(cache, updates=30), "seed": 1, "run_dir": str(tmp_path / "b" / "seed1")}
+    assert train({**alone, "resume": True}, log=print)["updates"] == 30
+
+
+def test_member_run_dirs_and_bad_seeds(cache, tmp_path):
+    assert member_run_dirs("r/{seed}/x", 0, [1, 2]) == ["r/1/x", "r/2/x"]
+    with pytest.raises(ConfigError, match="run_dir"):
+        member_run_dirs("runs/mine", 0, [0, 1])
+    with pytest.raises(ConfigError, match="seeds"):
+        train_stacked({**_config(cache), "run_dir": str(tmp_path / "seed0")}, [0, 0], log=print)
+    with pytest.raises(ConfigError, match="train_stacked"):
+        train({**_config(cache), "seeds": [0, 1], "run_dir": str(tmp_path / "x")}, log=print)
+
+
+def test_methods_without_a_fast_path_train_their_seeds_in_turn(cache, tmp_path):
+    messages: list[str] = []
+    finals = train_stacked(
+        {**_config(cache, "gcsl", updates=4), "run_dir": str(tmp_path / "seed0")},
+        [0, 1],
+        log=messages.append,
+    )
+    assert [f["seed"] for f in finals] == [0, 1] and "stacked_members" not in finals[0]
+    assert any("one after the other" in m for m in messages)
