@@ -203,7 +203,10 @@ class PublicGoFARReference:
 
     def soft_update(self, polyak: float = 0.95) -> None:
         with torch.no_grad():
-            for target, source in ((self.actor_target, self.actor), (self.value_target, self.value)):
+            for target, source in (
+                (self.actor_target, self.actor),
+                (self.value_target, self.value),
+            ):
                 for tp, p in zip(target.parameters(), source.parameters(), strict=True):
                     tp.copy_((1 - polyak) * p + polyak * tp)
 

@@ -142,15 +142,23 @@ class StackedVariant(Variant):
         self.name = name
         self.members = []
         for k in range(members):
-            t = Trainer({**cfg, "seed": k, "run_dir": f"{cfg['run_dir']}/seed{k}"},
-                        log=lambda *_: None, build_stepper=False)
+            t = Trainer(
+                {**cfg, "seed": k, "run_dir": f"{cfg['run_dir']}/seed{k}"},
+                log=lambda *_: None,
+                build_stepper=False,
+            )
             t.generator = torch.Generator().manual_seed(k)
             self.members.append(t)
         first = self.members[0]
         self.stepper, why = make_stacked_step(
-            [m.algorithm for m in self.members], first.dataset, [m.relabel for m in self.members],
-            cfg["batch_size"], [m.generator for m in self.members],
-            precision=cfg.get("precision", "fp32"), compile=cfg.get("compile", False))
+            [m.algorithm for m in self.members],
+            first.dataset,
+            [m.relabel for m in self.members],
+            cfg["batch_size"],
+            [m.generator for m in self.members],
+            precision=cfg.get("precision", "fp32"),
+            compile=cfg.get("compile", False),
+        )
         if self.stepper is None:
             raise RuntimeError(why)
         self.step = 0
@@ -174,10 +182,17 @@ def make_variants(args, algorithm: str, root: str) -> list[Variant]:
         "log": {"backend": "none"},
         "progress": False,
         "num_threads": None,
+        "device": args.device,
     }
     out: list[Variant] = []
-    specs = [("library", {"fast_path": False}), ("library +bf16", {"fast_path": False, "precision": "bf16"})]
-    specs += [("fast", {"fast_path": True}), ("fast +bf16", {"fast_path": True, "precision": "bf16"})]
+    specs = [
+        ("library", {"fast_path": False}),
+        ("library +bf16", {"fast_path": False, "precision": "bf16"}),
+    ]
+    specs += [
+        ("fast", {"fast_path": True}),
+        ("fast +bf16", {"fast_path": True, "precision": "bf16"}),
+    ]
     if args.compile:
         specs += [
             ("fast +compile", {"fast_path": True, "compile": True}),
@@ -216,9 +231,19 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", nargs="+", type=int, default=[1], help="0: all cores")
     parser.add_argument("--compile", action="store_true", help="add the compiled variants")
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="cuda: the library's variants on the GPU "
+        "(the reference stays on this machine's CPU, as the public code runs)",
+    )
     parser.add_argument("--stacked", nargs="*", type=int, default=[], help="K seeds per process")
-    parser.add_argument("--only", nargs="*", default=None,
-                        help="keep only variants whose name contains one of these strings")
+    parser.add_argument(
+        "--only",
+        nargs="*",
+        default=None,
+        help="keep only variants whose name contains one of these strings",
+    )
     args = parser.parse_args()
 
     rows = []
@@ -226,8 +251,11 @@ def main() -> None:
         for algorithm in args.algorithms:
             variants = make_variants(args, algorithm, root)
             if args.only:
-                keep = [v for v in variants if isinstance(v, ReferenceVariant)
-                        or any(o in v.name for o in args.only)]
+                keep = [
+                    v
+                    for v in variants
+                    if isinstance(v, ReferenceVariant) or any(o in v.name for o in args.only)
+                ]
                 variants = keep
             for threads in args.threads:
                 torch.set_num_threads(threads or os.cpu_count())
@@ -242,41 +270,60 @@ def main() -> None:
                         loads.append(os.getloadavg()[0])
                         start = time.perf_counter()
                         made = v.run(args.updates)
+                        if args.device.startswith("cuda"):
+                            torch.cuda.synchronize()  # the queued work is part of the time
                         rates[v.name].append(made / (time.perf_counter() - start))
-                        print(f"round {r} threads {threads or os.cpu_count()} {v.name}: "
-                              f"{rates[v.name][-1]:.2f} updates/s", flush=True)
+                        print(
+                            f"round {r} threads {threads or os.cpu_count()} {v.name}: "
+                            f"{rates[v.name][-1]:.2f} updates/s",
+                            flush=True,
+                        )
                 bounds = {}
                 for v in variants:
                     rec = v.capture()
                     per = rec.per_update
                     bounds[v.name] = (rec.flops() / per, replay_seconds(rec.calls) / per)
-                ref = next((statistics.median(rates[v.name]) for v in variants
-                            if isinstance(v, ReferenceVariant)), None)
+                ref = next(
+                    (
+                        statistics.median(rates[v.name])
+                        for v in variants
+                        if isinstance(v, ReferenceVariant)
+                    ),
+                    None,
+                )
                 for v in variants:
                     med = statistics.median(rates[v.name])
                     flops, bound_s = bounds[v.name]
-                    rows.append({
-                        "variant": v.name,
-                        "threads": threads or os.cpu_count(),
-                        "rate": med,
-                        "low": min(rates[v.name]),
-                        "high": max(rates[v.name]),
-                        "ratio": med / ref if ref else None,
-                        "gflop": flops / 1e9,
-                        "bound": bound_s * med,
-                        "load": (min(loads), max(loads)),
-                    })
+                    rows.append(
+                        {
+                            "variant": v.name,
+                            "threads": threads or os.cpu_count(),
+                            "rate": med,
+                            "low": min(rates[v.name]),
+                            "high": max(rates[v.name]),
+                            "ratio": med / ref if ref else None,
+                            "gflop": flops / 1e9,
+                            "bound": bound_s * med,
+                            "load": (min(loads), max(loads)),
+                        }
+                    )
 
-    print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}; batch {args.batch_size}, task {args.task}, "
-          f"{args.rounds} rounds x {args.updates} updates per variant\n")
-    print("| variant | threads | (member-)updates/s (median, range) | vs reference | GFLOP/update "
-          "| of FLOP bound | load avg (1 min) |")
+    print(
+        f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"torch {torch.__version__}; batch {args.batch_size}, task {args.task}, "
+        f"{args.rounds} rounds x {args.updates} updates per variant\n"
+    )
+    print(
+        "| variant | threads | (member-)updates/s (median, range) | vs reference | GFLOP/update "
+        "| of FLOP bound | load avg (1 min) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         ratio = f"{r['ratio']:.2f}x" if r["ratio"] is not None else "—"
-        print(f"| {r['variant']} | {r['threads']} | {r['rate']:.2f} ({r['low']:.2f}-{r['high']:.2f}) "
-              f"| {ratio} | {r['gflop']:.3f} | {r['bound']:.0%} | {r['load'][0]:.2f}-{r['load'][1]:.2f} |")
+        print(
+            f"| {r['variant']} | {r['threads']} | {r['rate']:.2f} ({r['low']:.2f}-{r['high']:.2f}) "
+            f"| {ratio} | {r['gflop']:.3f} | {r['bound']:.0%} | {r['load'][0]:.2f}-{r['load'][1]:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -197,15 +197,22 @@ class HindsightRelabel(Transform):
         self._num_rows = next_achieved_goal.shape[0]
 
     @classmethod
-    def from_dataset(cls, dataset, *, task=None, **kwargs) -> HindsightRelabel:
-        """Build from an :class:`~torchrl_gofar.data.EpisodicDataset` (reads its task's goal functions)."""
+    def from_dataset(cls, dataset, *, task=None, device=None, **kwargs) -> HindsightRelabel:
+        """Build from an :class:`~torchrl_gofar.data.EpisodicDataset` (reads its task's goal functions).
+
+        ``device``: where the transform keeps its columns and draws its random
+        numbers (e.g. the GPU the replay buffer's storage lives on); the
+        dataset's device by default.
+        """
         from torchrl_gofar.envs.registry import get_task
 
         task = get_task(task if task is not None else dataset.task)
         data = dataset.data
         start = dataset.episode_start
+        next_ag = data.get(("next", "achieved_goal"))
         return cls(
-            next_achieved_goal=data.get(("next", "achieved_goal")),
+            # every other column follows next_achieved_goal's device
+            next_achieved_goal=next_ag if device is None else next_ag.to(device),
             episode_start=start,
             episode_length=dataset.episode_length,
             initial_observation=data.get("observation")[start],

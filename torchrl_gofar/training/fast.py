@@ -409,9 +409,15 @@ class FastGoFARStep:
             self._stack()
         self._disc_losses = self._discriminator_losses
         self._main = self._main_losses
+        self._clone_stats = False
         if compile:
-            self._disc_losses = torch.compile(self._discriminator_losses, dynamic=False)
-            self._main = torch.compile(self._main_losses, dynamic=False)
+            # on a GPU, "reduce-overhead" replays each compiled forward / backward as a CUDA
+            # graph (one launch); its outputs live in the graph's buffers, so the stats are
+            # cloned before the next replay overwrites them. NOT yet run on a GPU.
+            mode = "reduce-overhead" if self.device.type == "cuda" else None
+            self._clone_stats = mode is not None
+            self._disc_losses = torch.compile(self._discriminator_losses, dynamic=False, mode=mode)
+            self._main = torch.compile(self._main_losses, dynamic=False, mode=mode)
         self._last_disc: list[dict[str, Tensor]] | None = None
 
     # -- stacked members ------------------------------------------------------------
@@ -669,6 +675,8 @@ class FastGoFARStep:
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
+        if self._clone_stats:
+            stats = [{k: v.clone() for k, v in member.items()} for member in stats]
         self._last_disc = stats
         return stats[0] if self.members is None else stats
 
@@ -688,6 +696,8 @@ class FastGoFARStep:
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()
+        if self._clone_stats:
+            stats = [{k: v.clone() for k, v in member.items()} for member in stats]
         if algo.target_updater is not None and (step + 1) % algo.target_update_every == 0:
             self._soft_update()
         if disc is not None:

@@ -172,7 +172,9 @@ class Trainer:
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)
         self.algorithm.set_lr_schedule(cfg["lr_schedule"], cfg["updates"])
-        relabel = HindsightRelabel.from_dataset(self.dataset, **self.algorithm.relabel)
+        relabel = HindsightRelabel.from_dataset(
+            self.dataset, device=self.device, **self.algorithm.relabel
+        )
         self.relabel = relabel
         self.replay_buffer = self.dataset.to_replay_buffer(
             cfg["batch_size"], transforms=[relabel], device=self.device
