@@ -9,7 +9,7 @@ import pytest
 import torch
 import yaml
 
-from torchrl_gofar.data import DatasetTaskMismatchError, EpisodicDataset, collect
+from torchrl_gofar.data import DatasetError, DatasetTaskMismatchError, EpisodicDataset, collect
 from torchrl_gofar.training import (
     ALGORITHMS,
     ConfigError,
@@ -322,3 +322,25 @@ def test_resume_refuses_a_checkpoint_that_would_run_code(cache, tmp_path):
     with pytest.raises(RunError, match="arbitrary code"):
         trainer.run()
     assert not marker.exists()
+
+
+def test_nan_in_the_dataset_is_refused_before_training(cache, tmp_path):
+    source = EpisodicDataset.load(cache / "FetchReach-random-500-seed0")
+    data = source.data.clone()
+    data["observation"][123, 4] = float("nan")
+    EpisodicDataset(data, "FetchReach").save(tmp_path / "nan-data")
+    cfg = tiny(cache, tmp_path / "run", dataset={"path": str(tmp_path / "nan-data")})
+    with pytest.raises(DatasetError, match=r"'observation'.*row 123"):
+        train(cfg, log=lambda *_: None)
+    assert not (tmp_path / "run" / "final.json").exists()
+
+
+@pytest.mark.parametrize("fast_path", [True, False])
+def test_a_diverging_run_stops_instead_of_saving_nan_weights(cache, tmp_path, fast_path):
+    cfg = tiny(cache, tmp_path / "run", fast_path=fast_path)
+    cfg["algorithm"]["lr_actor"] = 1e30  # the actor's weights overflow in a few updates
+    cfg["algorithm"]["lr_critic"] = 1e30
+    with pytest.raises(RunError, match="not finite|non-finite"):
+        train(cfg, log=lambda *_: None)
+    assert not (tmp_path / "run" / "final.json").exists()
+    assert not (tmp_path / "run" / CHECKPOINT).exists()  # no NaN checkpoint was written

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import pickle
 import platform
@@ -164,6 +165,7 @@ class Trainer:
         self.device = torch.device(cfg["device"])
         self.task = get_task(cfg["task"]["name"])
         self.dataset = prepare_dataset(cfg, log=log)
+        _check_finite(self.dataset)
         _seed_everything(cfg["seed"])
         # GoFAR's public-code profile normalises goals with desired-goal statistics
         goal_stats = cfg["algorithm"].get("goal_statistics", "all")
@@ -261,6 +263,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> Path:
+        self._check_weights()
         path = self.run_dir / CHECKPOINT
         path.parent.mkdir(parents=True, exist_ok=True)
         state = {
@@ -312,6 +315,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, episodes: int) -> dict[str, float]:
+        self._check_weights()
         e = self.cfg["eval"]
         # a forked RNG: evaluating never changes what training samples next
         with torch.random.fork_rng(devices=[]), torch.no_grad():
@@ -441,6 +445,7 @@ class Trainer:
         if k % log_every == 0:
             elapsed = time.perf_counter() - start
             values = {key: float(v) for key, v in stats.items()}  # one sync per window
+            self._check_losses(values)
             values["updates_per_s"] = (updates + 1) / max(elapsed, 1e-9)
             self._log_scalars("train", values)
             self._window = (time.perf_counter(), 0)
@@ -453,6 +458,24 @@ class Trainer:
             self._bar.set_postfix(success=f"{self._last_eval['success_rate']:.2f}")
         if k % ckpt_every == 0 and k < cfg["updates"]:
             self.save_checkpoint()
+
+    def _check_losses(self, values: Mapping[str, float]) -> None:
+        bad = {k: v for k, v in values.items() if "loss" in k and not math.isfinite(v)}
+        if bad:
+            raise RunError(
+                f"{self.run_dir}: non-finite loss at update {self.update_count} ({bad}); the "
+                "run stops here so that no checkpoint or final.json holds NaN weights. The last "
+                "good checkpoint is kept; lower the learning rates or check the data."
+            )
+
+    def _check_weights(self) -> None:
+        """Raise before a NaN network is evaluated, checkpointed or reported."""
+        for name, p in self.algorithm.named_parameters():
+            if not bool(torch.isfinite(p).all()):
+                raise RunError(
+                    f"{self.run_dir}: parameter {name} is not finite at update "
+                    f"{self.update_count}; the run stops without overwriting its last checkpoint."
+                )
 
     def close(self) -> None:
         self._bar.close()
@@ -496,6 +519,25 @@ class Trainer:
             final["stacked_members"] = self.stacked_with
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         return final
+
+
+def _check_finite(dataset) -> None:
+    """Refuse a dataset with NaN / inf in a float column: it would train every weight to NaN."""
+    from torchrl_gofar.data import DatasetError
+
+    data = dataset.data
+    for key in data.keys(include_nested=True, leaves_only=True):
+        column = data.get(key)
+        if not column.is_floating_point():
+            continue
+        bad = ~torch.isfinite(column.reshape(column.shape[0], -1)).all(-1)
+        if bool(bad.any()):
+            rows = torch.nonzero(bad).flatten()
+            raise DatasetError(
+                f"{dataset.path or 'the dataset'}: column {key!r} holds NaN or inf in "
+                f"{rows.numel()} row(s), the first at row {int(rows[0])}; training on it would "
+                "turn every weight into NaN. Fix or drop those episodes first."
+            )
 
 
 class _TensorDictStep:
