@@ -344,3 +344,29 @@ def test_a_diverging_run_stops_instead_of_saving_nan_weights(cache, tmp_path, fa
         train(cfg, log=lambda *_: None)
     assert not (tmp_path / "run" / "final.json").exists()
     assert not (tmp_path / "run" / CHECKPOINT).exists()  # no NaN checkpoint was written
+
+
+def test_a_second_process_cannot_train_the_same_run_dir(cache, tmp_path):
+    cfg = tiny(cache, tmp_path / "run")
+    first = Trainer(cfg, log=lambda *_: None)
+    assert first.start() is None  # holds the run directory's lock
+    second = Trainer({**cfg, "resume": True}, log=lambda *_: None)
+    with pytest.raises(RunError, match="being trained by pid"):
+        second.start()
+    first.close()
+    first.run_started()  # finishes and releases the lock
+    assert Trainer({**cfg, "resume": True}, log=lambda *_: None).run()["updates"] == 6
+
+
+def test_a_run_killed_before_its_first_checkpoint_does_not_repeat_its_evaluations(cache, tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny(cache, run, checkpoint={"every": 100})  # no checkpoint before the end
+    t = Trainer(cfg, log=lambda *_: None)
+    t.start()
+    for _ in range(4):  # an evaluation at 3, then "killed"
+        t.record(t.stepper.update(t.stepper.sample(), t.update_count), 0.0)
+    assert len((run / "eval.csv").read_text().splitlines()) == 2
+    t._unlock()
+    final = Trainer({**cfg, "resume": True}, log=lambda *_: None).run()
+    updates = [int(r.split(",")[0]) for r in (run / "eval.csv").read_text().splitlines()[1:]]
+    assert updates == [3, 6] and final["updates"] == 6

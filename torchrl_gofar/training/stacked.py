@@ -132,13 +132,18 @@ def train_stacked(
         for m in active:
             m.stacked_with = len(active)
         try:
-            _loop(active, step, cfg["updates"])
-        finally:
+            try:
+                _loop(active, step, cfg["updates"])
+            finally:
+                for m in active:
+                    m.close()
+            step.sync_to_members()
             for m in active:
-                m.close()
-        step.sync_to_members()
-        for m in active:
-            finals[members.index(m)] = m.finish()
+                finals[members.index(m)] = m.finish()
+        except BaseException:
+            for m in active:
+                m._unlock()
+            raise
     return [finals[i] for i in range(len(members))]
 
 

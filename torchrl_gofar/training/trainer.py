@@ -378,19 +378,23 @@ class Trainer:
 
     def run_started(self) -> dict[str, Any]:
         """The loop and the final evaluation, after :meth:`start`."""
-        if self.stepper is None:
-            self.stepper = self._make_stepper(self.relabel)
         try:
-            while self.update_count < self.cfg["updates"]:
-                t0 = time.perf_counter()
-                step = self.stepper
-                for _ in range(self.algorithm.discriminator_due(self.update_count)):
-                    step.discriminator_step(step.sample())
-                stats = step.update(step.sample(), self.update_count)
-                self.record(stats, time.perf_counter() - t0)
-        finally:
-            self.close()
-        return self.finish()
+            if self.stepper is None:
+                self.stepper = self._make_stepper(self.relabel)
+            try:
+                while self.update_count < self.cfg["updates"]:
+                    t0 = time.perf_counter()
+                    step = self.stepper
+                    for _ in range(self.algorithm.discriminator_due(self.update_count)):
+                        step.discriminator_step(step.sample())
+                    stats = step.update(step.sample(), self.update_count)
+                    self.record(stats, time.perf_counter() - t0)
+            finally:
+                self.close()
+            return self.finish()
+        except BaseException:
+            self._unlock()  # a failed run frees its directory at once, not at exit
+            raise
 
     # The loop's pieces, also driven by train_stacked for K members in one process.
     def start(self) -> dict[str, Any] | None:
@@ -410,6 +414,9 @@ class Trainer:
                 f"updates={cfg['updates']}."
             )
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._lock_run_dir()
+        if not resumed:
+            self._drop_stale_metrics()
         _dump_yaml(cfg, self.run_dir / "config.yaml")
         self._open_logger()
         if resumed:
@@ -425,6 +432,49 @@ class Trainer:
         )
         self._window = (time.perf_counter(), 0)
         return None
+
+    def _lock_run_dir(self) -> None:
+        """One process per run directory: a second one would interleave its files with ours."""
+        import fcntl
+
+        path = self.run_dir / ".lock"
+        handle = open(path, "a+")  # noqa: SIM115 (held open: the lock lives as long as the file)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            owner = handle.read().strip() or "another process"
+            handle.close()
+            raise RunError(
+                f"{self.run_dir} is being trained by {owner}; wait for it to finish or "
+                "choose another run_dir."
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {platform.node()}\n")
+        handle.flush()
+        self._lock_handle = handle  # released when the process exits (or by finish)
+
+    def _drop_stale_metrics(self) -> None:
+        # a run killed before its first checkpoint starts again from update 0: the
+        # evaluations and logs it wrote would otherwise be repeated
+        stale = [p for p in (self._eval_csv(), self.run_dir / "logs") if p.exists()]
+        for path in stale:
+            if path.is_dir():
+                import shutil
+
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+        if stale:
+            self.log(f"{self.run_dir}: no checkpoint to resume from; starting over")
+        self.eval_rows = []
+
+    def _unlock(self) -> None:
+        handle = getattr(self, "_lock_handle", None)
+        if handle is not None:
+            handle.close()
+            self._lock_handle = None
 
     def reads_weights_after(self, update: int) -> bool:
         """Whether :meth:`record` of ``update`` evaluates or checkpoints (reads the weights)."""
@@ -518,6 +568,7 @@ class Trainer:
         if self.stacked_with > 1:
             final["stacked_members"] = self.stacked_with
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
+        self._unlock()
         return final
 
 

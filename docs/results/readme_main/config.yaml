@@ -16,6 +16,7 @@ algorithm:
   - 256
   discriminator_activation: tanh
   discriminator_normalized: true
+  discriminator_schedule: interleaved
   goal_statistics: desired
   init: xavier
   dual_scale: 2.0
@@ -30,11 +31,14 @@ task:
   name: FetchReach
   composition: random
 seed: 0
+seeds: null
 updates: 10000
 batch_size: 512
 device: cpu
 num_threads: 1
 compile: false
+fast_path: auto
+precision: fp32
 lr_schedule: constant
 dataset:
   path: null
@@ -42,7 +46,7 @@ dataset:
   transitions: 300000
   seed: 0
   cache_dir: null
-  workers: 1
+  workers: null
   verify: true
 eval:
   every: 2500
@@ -56,6 +60,6 @@ log:
   backend: csv
   every: 100
   project: torchrl-gofar
-run_dir: runs/readme_main
+run_dir: runs/FetchReach/gofar/seed0
 resume: false
-progress: false
+progress: true
