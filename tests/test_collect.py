@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -119,3 +121,60 @@ def test_resume_refuses_shards_of_another_collection(tmp_path):
             work_dir=work,
             progress=False,
         )
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            text = status.read_text()
+        except OSError:
+            continue
+        ppid = next(
+            (line.split()[1] for line in text.splitlines() if line.startswith("PPid:")), None
+        )
+        if ppid == str(pid):
+            out.append(int(status.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc (Linux)")
+def test_collection_workers_die_with_a_killed_parent(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "from torchrl_gofar.data import collect\n"
+        f"collect('FetchReach', 'random', num_episodes=2000, num_workers=2, progress=False, "
+        f"path={str(tmp_path / 'data')!r})\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.time() + 60
+        workers: list[int] = []
+        while time.time() < deadline:
+            # the spawn workers (the resource tracker is a child too: wait for three)
+            workers = _children(parent.pid)
+            if len(workers) >= 3:
+                break
+            time.sleep(0.2)
+        assert len(workers) >= 3, workers
+        time.sleep(2.0)  # let the workers run their initializer
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.time() + 10
+        alive = workers
+        while alive and time.time() < deadline:
+            time.sleep(0.2)
+            alive = [
+                w
+                for w in workers
+                if Path(f"/proc/{w}").exists()
+                and "Z" not in Path(f"/proc/{w}/stat").read_text().split()[2]
+            ]
+        assert not alive, f"workers {alive} outlived their parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -103,6 +104,34 @@ def _check_manifest(work: Path, manifest: dict) -> None:
             )
     else:
         path.write_text(json.dumps(manifest, sort_keys=True))
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Collection-worker initializer: exit when the collecting process dies, however it dies.
+
+    A worker holds a simulator and ~1 GB; without this a ``kill -9`` of the
+    parent leaves it running with PPID 1. Linux: ``prctl(PR_SET_PDEATHSIG,
+    SIGKILL)``; everywhere: a daemon thread that exits once the parent is gone.
+    """
+    import signal
+    import threading
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass  # the watchdog below still applies
+
+    def watchdog() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=watchdog, daemon=True, name="parent-watchdog").start()
 
 
 def collect(
@@ -202,7 +231,12 @@ def collect(
             _advance(_collect_shard(task, policy, seed, k, n, str(files[k]))[1])
     else:
         ctx = mp.get_context("spawn")  # fresh interpreters: no forked simulator/thread state
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(todo)),
+            mp_context=ctx,
+            initializer=_die_with_parent,
+            initargs=(os.getpid(),),
+        ) as pool:
             futures = [
                 pool.submit(_collect_shard, task, policy, seed, k, n, str(files[k]))
                 for k, n in todo
