@@ -99,7 +99,7 @@ def test_train_cli_end_to_end_and_resume(cache, tmp_path):
     "override, message",
     [
         ("updates=0", "error: updates must be an integer >= 1, got 0."),
-        ("algorithm.lr_actor=-1", "error: gofar.lr_actor must be a positive number"),
+        ("algorithm.lr_actor=-1", "error: gofar.lr_actor must be a positive finite number"),
         ("eval.episode=3", "Could not override 'eval.episode'"),  # Hydra's own check
         ("algorithm=sac", "Could not find 'algorithm/sac'"),
         ("task=FetchJump", "Could not find 'task/FetchJump'"),

@@ -370,3 +370,34 @@ def test_a_run_killed_before_its_first_checkpoint_does_not_repeat_its_evaluation
     final = Trainer({**cfg, "resume": True}, log=lambda *_: None).run()
     updates = [int(r.split(",")[0]) for r in (run / "eval.csv").read_text().splitlines()[1:]]
     assert updates == [3, 6] and final["updates"] == 6
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            {"algorithm": {"name": "gofar", "lr_actor": float("inf")}},
+            "lr_actor must be a positive finite",
+        ),
+        ({"algorithm": {"name": "gofar", "gradient_penalty": -1.0}}, "gradient_penalty"),
+        ({"algorithm": {"name": "gofar", "max_weight": 0}}, "max_weight"),
+        ({"algorithm": {"name": "gofar", "dual_scale": float("nan")}}, "dual_scale"),
+        (
+            {"algorithm": {"name": "gofar", "delay_value": "yes"}},
+            "delay_value must be true or false",
+        ),
+        ({"algorithm": {"name": "iql", "expectile": 1.5}}, "expectile"),
+        ({"algorithm": {"name": "am", "num_random_actions": 0}}, "num_random_actions"),
+        ({"algorithm": {"name": "ddpg", "action_l2": -0.1}}, "action_l2"),
+        ({"device": "gpu"}, "device must be a torch device"),
+        ({"device": "cuda"} if not torch.cuda.is_available() else {"device": "bogus"}, "device"),
+    ],
+)
+def test_bad_hyper_parameters_are_refused_with_their_key(override, message):
+    with pytest.raises(ConfigError, match=message):
+        resolve_config(override)
+
+
+def test_batch_larger_than_the_dataset_is_refused(cache, tmp_path):
+    with pytest.raises(ConfigError, match="exceeds the dataset"):
+        Trainer(tiny(cache, tmp_path / "run", batch_size=501), log=lambda *_: None)

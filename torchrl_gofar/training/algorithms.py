@@ -614,6 +614,10 @@ _register(
 )
 
 
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def available_algorithms() -> list[str]:
     return sorted(ALGORITHMS)
 
@@ -642,8 +646,41 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     if not 0.0 < float(out["gamma"]) < 1.0:
         raise ValueError(f"{name}.gamma must lie in (0, 1), got {out['gamma']}.")
     for key, value in out.items():
-        if key.startswith("lr_") and not (isinstance(value, (int, float)) and value > 0):
-            raise ValueError(f"{name}.{key} must be a positive number, got {value!r}.")
+        if key.startswith("lr_") and not (_number(value) and 0 < value < math.inf):
+            raise ValueError(f"{name}.{key} must be a positive finite number, got {value!r}.")
+    # every other numeric option: its range, checked before anything is built
+    ranges = {
+        "gradient_penalty": (0.0, False),  # (lower bound, bound excluded?)
+        "action_l2": (0.0, False),
+        "conservative_coeff": (0.0, False),
+        "min_q_weight": (0.0, False),
+        "temperature": (0.0, True),
+        "dual_scale": (0.0, True),
+    }
+    for key, (low, strict) in ranges.items():
+        value = out.get(key)
+        if key not in out or value is None:
+            continue
+        ok = _number(value) and math.isfinite(value) and (value > low if strict else value >= low)
+        if not ok:
+            relation = ">" if strict else ">="
+            raise ValueError(
+                f"{name}.{key} must be a finite number {relation} {low:g}, got {value!r}."
+            )
+    max_weight = out.get("max_weight")
+    if max_weight not in (None, "variant") and not (_number(max_weight) and max_weight > 0):
+        raise ValueError(
+            f"{name}.max_weight must be a positive number or null, got {max_weight!r}."
+        )
+    if "expectile" in out and not (_number(out["expectile"]) and 0 < out["expectile"] < 1):
+        raise ValueError(f"{name}.expectile must lie in (0, 1), got {out['expectile']!r}.")
+    if "num_random_actions" in out and not (
+        isinstance(out["num_random_actions"], int) and out["num_random_actions"] >= 1
+    ):
+        raise ValueError(f"{name}.num_random_actions must be an integer >= 1.")
+    for key in ("delay_value", "goal_chaining", "probabilistic", "discriminator_normalized"):
+        if key in out and not isinstance(out[key], bool):
+            raise ValueError(f"{name}.{key} must be true or false, got {out[key]!r}.")
     if out.get("relabel_ratio") is not None and not 0.0 <= float(out["relabel_ratio"]) <= 1.0:
         raise ValueError(f"{name}.relabel_ratio must lie in [0, 1], got {out['relabel_ratio']}.")
     if "tau" in out and not 0.0 < float(out["tau"]) <= 1.0:
@@ -660,8 +697,6 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     for key, allowed in choices.items():
         if key in out and out[key] not in allowed:
             raise ValueError(f"{name}.{key} must be one of {list(allowed)}, got {out[key]!r}.")
-    if "dual_scale" in out and not float(out["dual_scale"]) > 0:
-        raise ValueError(f"{name}.dual_scale must be positive, got {out['dual_scale']!r}.")
     hidden = out.get("hidden")
     if not hidden or any(int(h) < 1 for h in hidden):
         raise ValueError(f"{name}.hidden must be a non-empty list of positive widths.")

@@ -14,6 +14,8 @@ import copy
 from collections.abc import Mapping
 from typing import Any
 
+import torch
+
 from torchrl_gofar.envs.registry import available_tasks, get_task
 from torchrl_gofar.training.algorithms import available_algorithms, resolve_params
 from torchrl_gofar.training.fast import PRECISIONS
@@ -174,6 +176,16 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         _int(cfg[section], key, minimum, f"{section}.{key}")
     if cfg["dataset"]["workers"] is not None:
         _int(cfg["dataset"], "workers", 0, "dataset.workers")
+    try:
+        device = torch.device(cfg["device"])
+    except (RuntimeError, TypeError):
+        raise ConfigError(
+            f"device must be a torch device such as cpu or cuda:0, got {cfg['device']!r}."
+        ) from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(
+            f"device={cfg['device']} but torch sees no CUDA device here; use device=cpu."
+        )
     if cfg["fast_path"] not in FAST_PATH_CHOICES:
         raise ConfigError(f"fast_path must be auto, true or false, got {cfg['fast_path']!r}.")
     if cfg["precision"] not in PRECISIONS:

@@ -166,6 +166,11 @@ class Trainer:
         self.task = get_task(cfg["task"]["name"])
         self.dataset = prepare_dataset(cfg, log=log)
         _check_finite(self.dataset)
+        if cfg["batch_size"] > self.dataset.num_transitions:
+            raise ConfigError(
+                f"batch_size={cfg['batch_size']} exceeds the dataset's "
+                f"{self.dataset.num_transitions} transitions."
+            )
         _seed_everything(cfg["seed"])
         # GoFAR's public-code profile normalises goals with desired-goal statistics
         goal_stats = cfg["algorithm"].get("goal_statistics", "all")
