@@ -98,3 +98,16 @@ def test_evaluate_runs_on_every_task(name):
     for key in ("discounted_return", "final_distance", "success_rate"):
         assert s[key] == s[key]  # finite, not NaN
     assert 0.0 <= s["success_rate"] <= 1.0
+
+
+def test_a_nan_policy_is_refused_or_warned_about():
+    def nan_policy(td):
+        td.set("action", torch.full((*td.batch_size, 4), float("nan")))
+        return td
+
+    with pytest.raises(ValueError, match="non-finite"):
+        evaluate(nan_policy, "FetchReach", episodes=1, num_envs=1, max_steps=3)
+    with pytest.warns(RuntimeWarning, match="non-finite"):
+        evaluate(
+            nan_policy, "FetchReach", episodes=1, num_envs=1, max_steps=3, nonfinite_actions="warn"
+        )

@@ -17,6 +17,7 @@ deterministically (``ExplorationType.DETERMINISTIC``).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -96,6 +97,7 @@ def evaluate(
     max_steps: int | None = None,
     task: str | GoalTask | None = None,
     device: torch.device | str = "cpu",
+    nonfinite_actions: str = "error",
     **env_kwargs,
 ) -> EvaluationResult:
     """Roll out ``policy`` and compute the paper's metrics.
@@ -115,6 +117,10 @@ def evaluate(
         max_steps: episode length; defaults to the task's.
         task: the task, when ``env`` is an env not built by ``make_env``.
         device: device of the env built from a name.
+        nonfinite_actions: ``"error"`` (default) raises ``ValueError`` when the
+            policy emits a NaN / inf action (the metrics of such a rollout
+            mean nothing: the simulator silently clips or propagates it),
+            ``"warn"`` warns and evaluates anyway.
         **env_kwargs: forwarded to ``make_env`` when ``env`` is a name.
 
     Returns:
@@ -123,6 +129,8 @@ def evaluate(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}.")
+    if nonfinite_actions not in ("error", "warn"):
+        raise ValueError(f"nonfinite_actions must be 'error' or 'warn', got {nonfinite_actions!r}.")
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
     owns_env = isinstance(env, str)
@@ -142,6 +150,7 @@ def evaluate(
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(steps, policy, break_when_any_done=False, auto_reset=True)
             td = td.reshape(-1, td.shape[-1]) if td.ndim > 1 else td.unsqueeze(0)
+            _check_actions(td.get("action"), nonfinite_actions)
             r, d, s, n = _episode_metrics(td, goal_task, gamma)
             returns.append(r)
             distances.append(d)
@@ -164,6 +173,20 @@ def evaluate(
         gamma=gamma,
         seed=seed,
     )
+
+
+def _check_actions(action: torch.Tensor, mode: str) -> None:
+    bad = ~torch.isfinite(action)
+    if not bool(bad.any()):
+        return
+    steps = int(bad.reshape(-1, action.shape[-1]).any(-1).sum())
+    message = (
+        f"the policy produced non-finite (NaN / inf) actions in {steps} of "
+        f"{action[..., 0].numel()} steps; its weights are probably NaN"
+    )
+    if mode == "error":
+        raise ValueError(message + " (pass nonfinite_actions='warn' to evaluate anyway).")
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
 def _episode_metrics(td: TensorDictBase, task: GoalTask, gamma: float):
