@@ -401,3 +401,20 @@ def test_bad_hyper_parameters_are_refused_with_their_key(override, message):
 def test_batch_larger_than_the_dataset_is_refused(cache, tmp_path):
     with pytest.raises(ConfigError, match="exceeds the dataset"):
         Trainer(tiny(cache, tmp_path / "run", batch_size=501), log=lambda *_: None)
+
+
+def test_resume_truncates_the_logger_csvs_back_to_the_checkpoint(cache, tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny(cache, run, log={"every": 1, "backend": "csv"})
+    t = Trainer(cfg, log=lambda *_: None)
+    t.start()
+    for _ in range(5):  # checkpoint at 3, logged up to 5, then "killed"
+        t.record(t.stepper.update(t.stepper.sample(), t.update_count), 0.0)
+    t.logger = None
+    t._unlock()
+    Trainer({**cfg, "resume": True}, log=lambda *_: None).run()
+    steps = [
+        int(line.split(",")[0])
+        for line in (run / "logs" / "scalars" / "train" / "loss_value.csv").read_text().splitlines()
+    ]
+    assert steps == [1, 2, 3, 4, 5, 6]

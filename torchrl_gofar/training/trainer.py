@@ -310,7 +310,16 @@ class Trainer:
         self.wall_time = float(state["wall_time_s"])
         self._logger_state = state.get("logger")
         self._truncate_eval_csv(int(state["eval_rows"]))
+        self._truncate_logger_csvs(self.update_count)
         return True
+
+    def _truncate_logger_csvs(self, update: int) -> None:
+        # the CSV logger's "step,value" rows written after the checkpoint are redone too
+        for path in (self.run_dir / "logs" / "scalars").glob("**/*.csv"):
+            lines = path.read_text().splitlines()
+            keep = [ln for ln in lines if not ln or int(float(ln.split(",", 1)[0])) <= update]
+            if len(keep) != len(lines):
+                _atomic_write_text(path, "".join(ln + "\n" for ln in keep))
 
     def _rng_state(self) -> dict[str, Any]:
         state = _rng_state()
