@@ -27,3 +27,19 @@ def test_docs_python_blocks_run(page):
         _REGISTRY.update(registry)
         _TASKS.clear()  # pages may register example tasks
         _TASKS.update(tasks)
+
+
+def test_the_losses_import_neither_simulators_nor_training_loops():
+    """Layers import downward: objectives need no env, no collection, no online trainer."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torchrl_gofar.objectives\n"
+        "bad = [m for m in ('gymnasium', 'gymnasium_robotics', 'dm_control', 'ogbench',\n"
+        "       'torchrl_gofar.envs', 'torchrl_gofar.online_her', 'torchrl_gofar.data.collect',\n"
+        "       'torchrl_gofar.evaluation') if m in sys.modules]\n"
+        "print(bad)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

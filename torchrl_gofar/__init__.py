@@ -6,7 +6,6 @@ from torchrl_gofar.divergences import (
     get_divergence,
     register_divergence,
 )
-from torchrl_gofar.evaluation import EvaluationResult, evaluate
 
 __version__ = "0.1.0"
 
@@ -19,3 +18,13 @@ __all__ = [
     "register_divergence",
     "__version__",
 ]
+
+
+def __getattr__(name: str):
+    # evaluation imports the simulators (gymnasium, MuJoCo): load it on first use only,
+    # so that `import torchrl_gofar.objectives` stays light (layers import downward)
+    if name in ("evaluate", "EvaluationResult"):
+        from torchrl_gofar import evaluation
+
+        return getattr(evaluation, name)
+    raise AttributeError(f"module 'torchrl_gofar' has no attribute {name!r}")

@@ -1,58 +1,106 @@
 """Offline data: episodic datasets on TorchRL storage and importers of public formats.
 
-See ``docs/data.md``.
+See ``docs/data.md``. The names below load their module on first use, so
+that importing one piece (e.g. ``HindsightRelabel`` from the losses) does
+not import the simulators that collection needs.
 """
 
-from torchrl_gofar.data.collect import collect, make_policy
-from torchrl_gofar.data.dataset import (
-    FORMAT_VERSION,
-    DatasetCorruptedError,
-    DatasetError,
-    DatasetFormatError,
-    DatasetTaskMismatchError,
-    EpisodicDataset,
-    mix_datasets,
-)
-from torchrl_gofar.data.experts import (
-    EXPERT_TASKS,
-    SCRIPTED_EXPERTS,
-    FetchPickAndPlaceExpert,
-    FetchPushExpert,
-    FetchReachExpert,
-    RandomPolicy,
-    scripted_expert,
-)
-from torchrl_gofar.data.importers import (
-    RestrictedUnpickler,
-    load_gofar_pickle,
-    load_minari,
-    load_ogbench_npz,
-    save_gofar_pickle,
-)
-from torchrl_gofar.data.relabel import STRATEGIES, HindsightRelabel
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "collect": "collect",
+    "make_policy": "collect",
+    "FORMAT_VERSION": "dataset",
+    "DatasetCorruptedError": "dataset",
+    "DatasetError": "dataset",
+    "DatasetFormatError": "dataset",
+    "DatasetTaskMismatchError": "dataset",
+    "EpisodicDataset": "dataset",
+    "mix_datasets": "dataset",
+    "EXPERT_TASKS": "experts",
+    "SCRIPTED_EXPERTS": "experts",
+    "FetchPickAndPlaceExpert": "experts",
+    "FetchPushExpert": "experts",
+    "FetchReachExpert": "experts",
+    "RandomPolicy": "experts",
+    "scripted_expert": "experts",
+    "RestrictedUnpickler": "importers",
+    "load_gofar_pickle": "importers",
+    "load_minari": "importers",
+    "load_ogbench_npz": "importers",
+    "save_gofar_pickle": "importers",
+    "STRATEGIES": "relabel",
+    "HindsightRelabel": "relabel",
+}
 
 __all__ = [
+    "DatasetCorruptedError",
+    "DatasetError",
+    "DatasetFormatError",
+    "DatasetTaskMismatchError",
     "EXPERT_TASKS",
-    "STRATEGIES",
-    "scripted_expert",
-    "SCRIPTED_EXPERTS",
+    "EpisodicDataset",
+    "FORMAT_VERSION",
     "FetchPickAndPlaceExpert",
     "FetchPushExpert",
     "FetchReachExpert",
     "HindsightRelabel",
     "RandomPolicy",
-    "collect",
-    "make_policy",
-    "FORMAT_VERSION",
-    "DatasetCorruptedError",
-    "DatasetError",
-    "DatasetFormatError",
-    "DatasetTaskMismatchError",
-    "EpisodicDataset",
     "RestrictedUnpickler",
+    "SCRIPTED_EXPERTS",
+    "STRATEGIES",
+    "collect",
     "load_gofar_pickle",
     "load_minari",
     "load_ogbench_npz",
+    "make_policy",
     "mix_datasets",
     "save_gofar_pickle",
+    "scripted_expert",
 ]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'torchrl_gofar.data' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"torchrl_gofar.data.{module}"), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # for type checkers and IDEs
+    from torchrl_gofar.data.collect import collect, make_policy
+    from torchrl_gofar.data.dataset import (
+        FORMAT_VERSION,
+        DatasetCorruptedError,
+        DatasetError,
+        DatasetFormatError,
+        DatasetTaskMismatchError,
+        EpisodicDataset,
+        mix_datasets,
+    )
+    from torchrl_gofar.data.experts import (
+        EXPERT_TASKS,
+        SCRIPTED_EXPERTS,
+        FetchPickAndPlaceExpert,
+        FetchPushExpert,
+        FetchReachExpert,
+        RandomPolicy,
+        scripted_expert,
+    )
+    from torchrl_gofar.data.importers import (
+        RestrictedUnpickler,
+        load_gofar_pickle,
+        load_minari,
+        load_ogbench_npz,
+        save_gofar_pickle,
+    )
+    from torchrl_gofar.data.relabel import STRATEGIES, HindsightRelabel

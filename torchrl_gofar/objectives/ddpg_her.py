@@ -3,9 +3,9 @@
 The GoFAR paper's DDPG baseline (appendix G.1, eqs. 57-58) is goal-conditioned
 DDPG trained on the offline dataset with hindsight relabeling. Nothing is
 re-implemented here: :func:`make_ddpg_her_loss` configures
-:class:`~torchrl_gofar.online_her.HERDDPGLoss` (a
-:class:`~torchrl.objectives.DDPGLoss` whose TD(0) target is clamped by
-:class:`~torchrl_gofar.online_her.ClampedTD0Estimator`). Relabeling is not the
+:class:`HERDDPGLoss` (a :class:`~torchrl.objectives.DDPGLoss` whose TD(0)
+target is clamped by :class:`ClampedTD0Estimator`; the online trainer of
+:mod:`torchrl_gofar.online_her` uses the same loss). Relabeling is not the
 loss's business: the HER ratio (0.5 for the paper's DDPG column) is set on the
 :class:`~torchrl_gofar.data.HindsightRelabel` transform of the replay buffer.
 See ``docs/baselines/ddpg_her.md``.
@@ -13,11 +13,120 @@ See ``docs/baselines/ddpg_her.md``.
 
 from __future__ import annotations
 
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
+from torchrl.objectives import DDPGLoss, ValueEstimators
+from torchrl.objectives.utils import default_value_kwargs
+from torchrl.objectives.value import TD0Estimator
 
-from torchrl_gofar.online_her import HERDDPGLoss
+__all__ = ["ClampedTD0Estimator", "DDPG_HER_RELABEL_RATIO", "HERDDPGLoss", "make_ddpg_her_loss"]
 
-__all__ = ["DDPG_HER_RELABEL_RATIO", "make_ddpg_her_loss"]
+
+class ClampedTD0Estimator(TD0Estimator):
+    """TD(0) target ``r + gamma * (1 - terminated) * V'(s')`` clamped to ``[clamp_min, clamp_max]``.
+
+    TorchRL's losses take their bootstrapped targets from a value estimator's
+    ``value_estimate``; clamping there keeps the loss untouched and works with
+    any loss that accepts a TD(0) estimator (``loss.make_value_estimator(est)``).
+    The public HER code clips the DDPG target to ``[-1/(1-gamma), 0]`` for its
+    {-1, 0} rewards (``clip_return``); see :func:`return_bounds`.
+    """
+
+    def __init__(
+        self, *, clamp_min: float | None = None, clamp_max: float | None = None, **kwargs
+    ) -> None:
+        super().__init__(**kwargs)
+        if clamp_min is not None and clamp_max is not None and clamp_min > clamp_max:
+            raise ValueError(f"clamp_min {clamp_min} > clamp_max {clamp_max}.")
+        self.clamp_min = clamp_min
+        self.clamp_max = clamp_max
+
+    def value_estimate(self, tensordict, target_params=None, next_value=None, **kwargs):
+        target = super().value_estimate(
+            tensordict, target_params=target_params, next_value=next_value, **kwargs
+        )
+        if self.clamp_min is None and self.clamp_max is None:
+            return target
+        return target.clamp(self.clamp_min, self.clamp_max)
+
+
+class HERDDPGLoss(DDPGLoss):
+    """TorchRL's :class:`~torchrl.objectives.DDPGLoss` with HER's two additions.
+
+    * the value target is clamped (``target_clamp=(low, high)``) through a
+      :class:`ClampedTD0Estimator`, built by :meth:`make_value_estimator`
+      whenever a TD(0) estimator is asked for (the default);
+    * ``loss_action_l2 = action_l2 * mean((pi(s, g) / max_action)^2)``, the
+      public HER code's penalty on the actor's actions (``action_l2 = 1``; the
+      HER paper describes a penalty on the tanh pre-activations for the same
+      purpose: keep tanh out of saturation). Add it to ``loss_actor``.
+
+    Target actor and critic are both delayed by default (HER's target network
+    holds both), to be updated with :class:`~torchrl.objectives.SoftUpdate`.
+    Everything else (keys, ``loss_actor`` / ``loss_value``, ``td_error``)
+    is DDPGLoss's.
+    """
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        gamma: float = 0.98,
+        target_clamp: tuple[float | None, float | None] | None = None,
+        action_l2: float = 1.0,
+        max_action: float = 1.0,
+        delay_actor: bool = True,
+        delay_value: bool = True,
+        loss_function: str = "l2",
+    ) -> None:
+        super().__init__(
+            actor_network,
+            value_network,
+            loss_function=loss_function,
+            delay_actor=delay_actor,
+            delay_value=delay_value,
+        )
+        self.target_clamp = None if target_clamp is None else tuple(target_clamp)
+        self.action_l2 = float(action_l2)
+        self.max_action = float(max_action)
+        self.action_key = actor_network.out_keys[0]
+        self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        if value_type is None:
+            value_type = self.default_value_estimator
+        if value_type != ValueEstimators.TD0 or getattr(self, "target_clamp", None) is None:
+            return super().make_value_estimator(value_type, **hyperparams)
+        hp = dict(default_value_kwargs(ValueEstimators.TD0))
+        hp.update(hyperparams)
+        hp.setdefault("device", self._default_device)
+        low, high = self.target_clamp
+        estimator = ClampedTD0Estimator(
+            value_network=self.actor_critic, clamp_min=low, clamp_max=high, **hp
+        )
+        estimator.set_keys(
+            value=self.tensor_keys.state_action_value,
+            reward=self.tensor_keys.reward,
+            done=self.tensor_keys.done,
+            terminated=self.tensor_keys.terminated,
+        )
+        self._value_estimator = estimator
+        self.value_type = ValueEstimators.TD0
+        return self
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        out = super().forward(tensordict)
+        if self.action_l2 > 0:
+            td = tensordict.select(*self.actor_in_keys, strict=False).detach()
+            with self.actor_network_params.to_module(
+                self.actor_network, preserve_module_state=False
+            ):
+                td = self.actor_network(td)
+            action = td.get(self.action_key) / self.max_action
+            out.set("loss_action_l2", self.action_l2 * action.pow(2).mean())
+        return out
+
 
 #: the relabel ratio of the paper's DDPG baseline (tables 4-6, "(0.5)" on most
 #: tasks; 0.2 on FetchReach and D'ClawTurn); set it on the relabel transform.
