@@ -229,3 +229,24 @@ def test_docs_example_registers_a_working_divergence():
     finally:
         for key in set(_REGISTRY) - before:
             del _REGISTRY[key]
+
+
+def test_a_divergence_from_the_users_own_module_reaches_the_recipe(tmp_path, monkeypatch):
+    (tmp_path / "my_divs.py").write_text(
+        "from torchrl_gofar.divergences import Chi2\n"
+        "class HalfChi2(Chi2):\n"
+        "    def _f(self, x):\n"
+        "        return 0.25 * (x - 1) ** 2\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from torchrl_gofar.divergences import get_divergence
+    from torchrl_gofar.training import ConfigError, resolve_config
+
+    div = get_divergence("my_divs:HalfChi2")
+    assert type(div).__name__ == "HalfChi2"
+    cfg = resolve_config({"algorithm": {"name": "gofar", "divergence": "my_divs:HalfChi2"}})
+    assert cfg["algorithm"]["divergence"] == "my_divs:HalfChi2"
+    with pytest.raises(ConfigError, match="Unknown f-divergence 'nope'"):
+        resolve_config({"algorithm": {"name": "gofar", "divergence": "nope"}})
+    with pytest.raises(ValueError, match="no FDivergence named"):
+        get_divergence("my_divs:Missing")

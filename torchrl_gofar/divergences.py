@@ -234,6 +234,26 @@ def register_divergence(
     return _register if factory is None else _register(factory)
 
 
+def _import_divergence(path: str) -> None:
+    """Register ``package.module:Name`` (a divergence class or factory in the user's own code).
+
+    This is how a divergence defined outside the library reaches the recipe:
+    ``python recipes/train.py algorithm.divergence=mypkg.mydiv:Alpha3``.
+    """
+    import importlib
+
+    module_name, _, attr = path.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"f-divergence {path!r}: cannot import {module_name!r} ({err}).") from None
+    obj = getattr(module, attr, None)
+    is_factory = isinstance(obj, type) and issubclass(obj, FDivergence)
+    if not (is_factory or (callable(obj) and not isinstance(obj, type))):
+        raise ValueError(f"f-divergence {path!r}: {module_name} has no FDivergence named {attr!r}.")
+    register_divergence(path, obj, overwrite=True)
+
+
 def available_divergences() -> list[str]:
     """All registered names (aliases included), sorted."""
     return sorted(_REGISTRY)
@@ -252,9 +272,12 @@ def get_divergence(name: str | FDivergence, **kwargs) -> FDivergence:
     if not isinstance(name, str):
         raise TypeError(f"Expected a divergence name or FDivergence, got {type(name).__name__}.")
     key = _canonical(name)
+    if key not in _REGISTRY and ":" in name:
+        _import_divergence(name)
     if key not in _REGISTRY:
         raise ValueError(
-            f"Unknown f-divergence {name!r}. Registered: {', '.join(available_divergences())}."
+            f"Unknown f-divergence {name!r}. Registered: {', '.join(available_divergences())}; "
+            "or give an import path 'package.module:ClassName'."
         )
     div = _REGISTRY[key](**kwargs)
     if not isinstance(div, FDivergence):

@@ -667,6 +667,10 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
             raise ValueError(
                 f"{name}.{key} must be a finite number {relation} {low:g}, got {value!r}."
             )
+    if out.get("divergence") is not None:
+        from torchrl_gofar.divergences import get_divergence
+
+        get_divergence(out["divergence"])  # an unknown name fails here, before any data
     max_weight = out.get("max_weight")
     if max_weight not in (None, "variant") and not (_number(max_weight) and max_weight > 0):
         raise ValueError(
