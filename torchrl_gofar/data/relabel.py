@@ -170,12 +170,17 @@ class HindsightRelabel(Transform):
             raise ValueError("episode_start and episode_length must be matching 1-D tensors.")
         if initial_observation.shape[0] != episode_start.shape[0]:
             raise ValueError("initial_observation needs one row per episode.")
-        self.next_achieved_goal = next_achieved_goal
         device = next_achieved_goal.device
-        self.episode_start = episode_start.to(device=device, dtype=torch.int64)
-        self.episode_length = episode_length.to(device=device, dtype=torch.int64)
-        self.initial_observation = initial_observation.to(device)
-        self.initial_achieved_goal = initial_achieved_goal.to(device)
+        # buffers: .to(device) moves them with the transform; non-persistent, so a
+        # state_dict does not copy the dataset (the index is rebuilt from the data)
+        for name, value in (
+            ("next_achieved_goal", next_achieved_goal),
+            ("episode_start", episode_start.to(device=device, dtype=torch.int64)),
+            ("episode_length", episode_length.to(device=device, dtype=torch.int64)),
+            ("initial_observation", initial_observation.to(device)),
+            ("initial_achieved_goal", initial_achieved_goal.to(device)),
+        ):
+            self.register_buffer(name, value, persistent=False)
         self.reward_fn = reward_fn
         self.success_fn = success_fn
         self.probs = _strategy_probs(strategy, relabel_ratio)
@@ -183,7 +188,9 @@ class HindsightRelabel(Transform):
         # every u in [0, 1) must land in a source with positive probability,
         # whatever the rounding of the cumulative sum
         cum[int(torch.nonzero(self.probs > 0).max()) :] = 2.0
-        self._cum_probs = cum.to(device=device, dtype=torch.float32)
+        self.register_buffer(
+            "_cum_probs", cum.to(device=device, dtype=torch.float32), persistent=False
+        )
         self.terminate_on_success = bool(terminate_on_success)
         self.generator = generator
         self.episode_key = episode_key
