@@ -13,3 +13,25 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory):
+    """A dataset cache holding a tiny self-collected random FetchReach dataset (10 episodes).
+
+    Shared by the training, fast-path and stacked-seed tests (``dataset.transitions=500``,
+    ``dataset.cache_dir=<cache>`` loads it instead of collecting).
+    """
+    from torchrl_gofar.data import collect
+
+    root = tmp_path_factory.mktemp("cache")
+    collect(
+        "FetchReach",
+        "random",
+        num_episodes=10,
+        seed=0,
+        num_workers=0,
+        progress=False,
+        path=root / "FetchReach-random-500-seed0",
+    )
+    return root

@@ -17,26 +17,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_gofar.data import collect
 from torchrl_gofar.training import ConfigError, Trainer
 from torchrl_gofar.training.fast import FastGoFARStep, PackedSampler, _Chain
 
 UPDATES = 25
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("cache")
-    collect(
-        "FetchReach",
-        "random",
-        num_episodes=10,
-        seed=0,
-        num_workers=0,
-        progress=False,
-        path=root / "FetchReach-random-500-seed0",
-    )
-    return root
 
 
 def _config(cache: Path, run_dir: Path, algorithm: str, fast_path, **algo) -> dict:

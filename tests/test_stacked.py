@@ -12,25 +12,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_gofar.data import collect
 from torchrl_gofar.training import ConfigError, train, train_stacked
 from torchrl_gofar.training.stacked import member_run_dirs
 from torchrl_gofar.training.trainer import CHECKPOINT
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("cache")
-    collect(
-        "FetchReach",
-        "random",
-        num_episodes=10,
-        seed=0,
-        num_workers=0,
-        progress=False,
-        path=root / "FetchReach-random-500-seed0",
-    )
-    return root
 
 
 def _config(cache: Path, algorithm: str = "gofar", updates: int = 25, **algo) -> dict:

@@ -24,22 +24,6 @@ from torchrl_gofar.training.trainer import CHECKPOINT, EVAL_COLUMNS
 CONFIGS = Path(__file__).resolve().parents[1] / "recipes" / "configs"
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory) -> Path:
-    """A dataset cache holding a tiny self-collected random FetchReach dataset (10 episodes)."""
-    root = tmp_path_factory.mktemp("cache")
-    collect(
-        "FetchReach",
-        "random",
-        num_episodes=10,
-        seed=0,
-        num_workers=0,
-        progress=False,
-        path=root / "FetchReach-random-500-seed0",
-    )
-    return root
-
-
 def tiny(cache: Path, run_dir: Path, algorithm: str = "gofar", **over) -> dict:
     cfg = {
         "algorithm": {"name": algorithm, "hidden": [32, 32]},
