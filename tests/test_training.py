@@ -402,3 +402,25 @@ def test_resume_truncates_the_logger_csvs_back_to_the_checkpoint(cache, tmp_path
         for line in (run / "logs" / "scalars" / "train" / "loss_value.csv").read_text().splitlines()
     ]
     assert steps == [1, 2, 3, 4, 5, 6]
+
+
+def test_a_full_disk_is_one_clear_error_and_keeps_the_previous_checkpoint(
+    cache, tmp_path, monkeypatch
+):
+    import errno
+
+    run = tmp_path / "run"
+    train(tiny(cache, run), log=lambda *_: None)
+    before = (run / CHECKPOINT).read_bytes()
+    trainer = Trainer({**tiny(cache, run), "resume": True, "updates": 9}, log=lambda *_: None)
+
+    def no_space(obj, f, *args, **kwargs):
+        with open(f, "wb") as out:
+            out.write(b"partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", no_space)
+    with pytest.raises(RunError, match="disk full"):
+        trainer.run()
+    assert (run / CHECKPOINT).read_bytes() == before  # untouched
+    assert not list((run / "checkpoints").glob(".*.tmp"))  # no partial file left

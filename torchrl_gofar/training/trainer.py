@@ -79,10 +79,14 @@ def _load_yaml(path: Path) -> dict:
 
 def _atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise RunError(f"could not write {path} ({err}); is the disk full?") from None
     os.replace(tmp, path)
 
 
@@ -285,7 +289,14 @@ class Trainer:
             except NotImplementedError:
                 pass
         tmp = path.with_name(f".{path.name}.tmp")
-        torch.save(state, tmp)
+        try:
+            torch.save(state, tmp)
+        except (OSError, RuntimeError) as err:  # ENOSPC surfaces as either
+            tmp.unlink(missing_ok=True)
+            raise RunError(
+                f"could not write the checkpoint {path} ({err}); is the disk full? The previous "
+                "checkpoint is intact: free some space and resume."
+            ) from None
         os.replace(tmp, path)  # a crash mid-save leaves the previous checkpoint intact
         return path
 
