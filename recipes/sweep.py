@@ -45,16 +45,22 @@ def parse_datasets(items: list[str]) -> dict[str, str]:
 
 
 def stack_size(args) -> int:
-    """Seeds per process: ``--stack``, or for ``auto`` all seeds on a GPU and 1 on a CPU.
+    """Seeds per process: ``--stack``, or for ``auto`` all seeds on a GPU or in bf16, else 1.
 
-    Stacked members equal separate runs (tests/test_stacked.py) but on a CPU they
-    bring no speed (docs/performance.md: the update is compute-bound and batched
-    matmuls are no faster), so separate processes keep the parallelism there.
+    Stacked members equal separate runs (tests/test_stacked.py). On a CPU in
+    float32 they bring no speed (docs/performance.md: the update is
+    compute-bound and batched matmuls are no faster), so separate processes keep
+    the parallelism there; in bf16 4 stacked seeds ran 1.16x faster per member.
     """
     if args.stack != "auto":
         return max(1, int(args.stack))
-    devices = [o.split("=", 1)[1] for o in args.overrides if o.split("=", 1)[0] == "device"]
-    return len(args.seeds) if devices and devices[-1].startswith("cuda") else 1
+
+    def last(key: str) -> str:
+        values = [o.split("=", 1)[1] for o in args.overrides if o.split("=", 1)[0] == key]
+        return values[-1] if values else ""
+
+    stack = last("device").startswith("cuda") or last("precision") == "bf16"
+    return len(args.seeds) if stack else 1
 
 
 def plan(args, datasets: dict[str, str]) -> list[tuple[list[Path], list[str]]]:
@@ -127,8 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--stack",
         default="auto",
-        help="seeds per process, trained stacked (train.py seeds=[...]); auto: all on a GPU, "
-        "1 on a CPU",
+        help="seeds per process, trained stacked (train.py seeds=[...]); auto: all on a GPU "
+        "or with precision=bf16, else 1",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     args = parser.parse_args(argv)
