@@ -424,3 +424,37 @@ def test_training_diagnostics_outputs():
 def test_bad_options_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         GoFARLoss(make_actor(), make_value(), **kwargs)
+
+
+@pytest.mark.parametrize("divergence", ["chi2_paper", "squared_hellinger"])
+def test_reduction_none_sum_mean_agree(divergence):
+    td = make_batch(12, seed=3)
+    per = make_loss(divergence=divergence, reduction="none")(td.clone())
+    total = make_loss(divergence=divergence, reduction="sum")(td.clone())
+    mean = make_loss(divergence=divergence)(td.clone())
+    assert per["loss_value"].shape == (12,) and per["loss_actor"].shape == (12,)
+    for key in ("loss_value", "loss_actor"):
+        torch.testing.assert_close(per[key].sum(), total[key])
+        torch.testing.assert_close(per[key].mean(), mean[key])
+
+
+def test_reduction_none_is_refused_for_a_normalised_dual():
+    with pytest.raises(ValueError, match="reduction='none'"):
+        make_loss(divergence="kl", reduction="none")
+
+
+@pytest.mark.parametrize("divergence", ["chi2_paper", "kl"])
+def test_the_loss_mask_drops_transitions(divergence):
+    td = make_batch(10, seed=4)
+    keep = torch.tensor([True, False] * 5)
+    masked = td.clone()
+    masked["collector", "mask"] = keep
+    # garbage in the dropped transitions must not matter (select, not multiply)
+    masked["next", "reward"][~keep] = float("nan")
+    loss = make_loss(divergence=divergence)
+    out = loss(masked)
+    subset = make_loss(divergence=divergence)(td[keep].clone())
+    for key in ("loss_value", "loss_actor"):
+        torch.testing.assert_close(out[key], subset[key])
+    (out["loss_value"] + out["loss_actor"]).backward()
+    assert all(torch.isfinite(p.grad).all() for p in loss.parameters() if p.grad is not None)

@@ -63,10 +63,17 @@ def gofar_dual_objective(
 
 
 def gofar_policy_weights(
-    residual: Tensor, divergence: FDivergence, max_weight: float | None = None
+    residual: Tensor,
+    divergence: FDivergence,
+    max_weight: float | None = None,
+    sample_weight: Tensor | None = None,
 ) -> Tensor:
-    """Detached ``d*/d^O = f*'(y)`` per transition, optionally clipped at ``max_weight``."""
-    weight = divergence.density_ratio(residual.detach())
+    """Detached ``d*/d^O = f*'(y)`` per transition, optionally clipped at ``max_weight``.
+
+    ``sample_weight`` (e.g. a loss mask) enters the normalisation of a
+    normalised divergence (KL's ``exp(y) / E[exp y]``); per-sample ratios ignore it.
+    """
+    weight = divergence.density_ratio(residual.detach(), sample_weight)
     if max_weight is not None:
         weight = weight.clamp(max=max_weight)
     return weight
@@ -160,6 +167,12 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             minimises ``(1-gamma) V(s0) + mean (y+1)^2``, i.e. ``c = 2``, which
             halves the initial-state term's weight relative to the residuals.
             Defaults to ``1.0``.
+        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or ``"none"``
+            (per-transition ``loss_value`` / ``loss_actor``, shape of the batch;
+            refused for a normalised dual such as KL's, which is not a mean of
+            per-transition terms). The TorchRL loss mask
+            (``("collector", "mask")``) drops transitions from both losses (and
+            from KL's normalisation). Diagnostics are always means.
         action_reduction (str): how the squared error of a deterministic actor
             is reduced over action dimensions: ``"sum"`` (default; the
             log-likelihood of a fixed-variance Gaussian, Algorithm 2) or
@@ -293,9 +306,14 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         max_weight: float | None = None,
         dual_scale: float = 1.0,
         action_reduction: str = "sum",
+        reduction: str | None = None,
     ) -> None:
         self._in_keys = None
         super().__init__()
+        reduction = "mean" if reduction is None else reduction
+        if reduction not in ("none", "mean", "sum"):
+            raise ValueError(f"reduction must be 'none', 'mean' or 'sum', got {reduction!r}.")
+        self.reduction = reduction
         if actor_loss not in _ACTOR_LOSSES:
             raise ValueError(f"actor_loss must be one of {_ACTOR_LOSSES}, got {actor_loss!r}.")
         if max_weight is not None and not max_weight > 0:
@@ -313,6 +331,14 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         # a buffer, not a tensor built per call: no host-to-device copy in the loop
         self.register_buffer("_quantile_levels", torch.tensor([0.1, 0.5, 0.9]), persistent=False)
         self.divergence = get_divergence(divergence)
+        # a dual that is an expectation of a per-transition term f*(y) (all but the
+        # normalised KL's log-mean-exp) can be returned per transition
+        self._per_sample_dual = type(self.divergence).dual_term is FDivergence.dual_term
+        if reduction == "none" and not self._per_sample_dual:
+            raise ValueError(
+                f"reduction='none' needs a dual that is a mean of per-transition terms; "
+                f"{self.divergence!r}'s is not (use 'mean' or 'sum')."
+            )
         self.delay_value = bool(delay_value)
         self.max_weight = max_weight
         self.probabilistic_actor = isinstance(
@@ -405,17 +431,52 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             tensordict.get(self.tensor_keys.initial), self.value_network_params
         )
         gamma = self.value_estimator.gamma.to(value_initial.dtype)
-        loss = gofar_dual_objective(
-            value_initial, residual, self.divergence, gamma=gamma, dual_scale=self.dual_scale
-        )
+        mask = self._mask(tensordict, residual)
+        if self.reduction == "mean" and mask is None:
+            loss = gofar_dual_objective(
+                value_initial, residual, self.divergence, gamma=gamma, dual_scale=self.dual_scale
+            )
+        else:
+            # per transition: its (mean over K) initial value and its residual
+            v0 = value_initial.reshape(*residual.shape[:-1], -1).mean(-1, keepdim=True)
+            if mask is not None:
+                # dropped transitions may hold NaN: select them out before any arithmetic,
+                # so that neither the loss nor its gradient sees them
+                residual = torch.where(mask, residual, torch.zeros_like(residual))
+                v0 = torch.where(mask, v0, torch.zeros_like(v0))
+            if self._per_sample_dual:
+                terms = (1 - gamma) * v0 + self.dual_scale * self.divergence.f_star(residual)
+                loss = self._reduce_loss(terms.squeeze(-1), tensordict)
+            else:  # a normalised dual: the mask weights the expectation
+                w = None if mask is None else mask.to(residual.dtype)
+                v0_mean = v0.mean() if w is None else (v0 * w).sum() / w.sum().clamp_min(1)
+                loss = (1 - gamma) * v0_mean + self.dual_scale * self.divergence.dual_term(
+                    residual, w
+                )
+                if self.reduction == "sum":  # the sum over transitions of the per-transition mean
+                    loss = loss * (residual.numel() if w is None else w.sum())
         metadata = {"value_initial_mean": value_initial.detach().mean()}
         if value is not None:
             metadata["value_mean"] = value.detach().mean()
         return loss, metadata
 
-    def policy_weights(self, residual: Tensor) -> Tensor:
+    def _mask(self, tensordict: TensorDictBase, like: Tensor) -> Tensor | None:
+        """The TorchRL loss mask (``("collector", "mask")`` by default) shaped like ``like``."""
+        mask = None
+        for key in self._loss_mask_keys():
+            found = tensordict.get(key, default=None)
+            if found is not None:
+                found = found.reshape(like.shape).bool()
+                mask = found if mask is None else mask & found
+        return mask
+
+    def policy_weights(self, residual: Tensor, tensordict: TensorDictBase | None = None) -> Tensor:
         """Detached ``d*/d^O`` for each transition (optionally clipped at ``max_weight``)."""
-        return gofar_policy_weights(residual, self.divergence, self.max_weight)
+        mask = self._mask(tensordict, residual) if tensordict is not None else None
+        sample_weight = None if mask is None else mask.to(residual.dtype)
+        if mask is not None:  # dropped transitions may hold NaN (a normalised ratio sees all)
+            residual = torch.where(mask, residual, torch.zeros_like(residual))
+        return gofar_policy_weights(residual, self.divergence, self.max_weight, sample_weight)
 
     def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> tuple[Tensor, dict]:
         """Weighted regression of the actor onto the data action."""
@@ -432,7 +493,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             else:
                 pred = self.actor_network(td).get(self.tensor_keys.action)
                 per_sample = squared_action_error(pred, action, self.action_reduction)
-        return (weight * per_sample).mean(), {}
+        return self._reduce_loss(weight * per_sample, tensordict), {}
 
     # -- forward -------------------------------------------------------------------
     @dispatch
@@ -441,7 +502,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         self._check_keys(tensordict)
         residual, value = self.residual(tensordict)
         loss_value, metadata = self.value_loss(tensordict, residual)
-        weight = self.policy_weights(residual)
+        weight = self.policy_weights(residual, tensordict)
         loss_actor, _ = self.actor_loss(tensordict, weight.squeeze(-1))
         reward = tensordict.get(("next", self.tensor_keys.reward))
         gamma = self.value_estimator.gamma.to(torch.float32)
