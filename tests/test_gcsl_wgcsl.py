@@ -417,3 +417,30 @@ def test_gofar_variants_are_configurations_of_one_loss():
     )
     loss = make_gofar_variant_loss(actor, value, "gofar_kl")
     assert isinstance(loss, GoFARLoss) and loss.max_weight == 10.0
+
+
+def _plain_wgcsl(**kwargs):
+    loss = WGCSLLoss(_linear_actor(), _linear_q(), **kwargs)
+    loss.make_value_estimator(gamma=0.98)
+    return loss
+
+
+@pytest.mark.parametrize("make", [lambda **kw: GCSLLoss(_linear_actor(), **kw), _plain_wgcsl])
+def test_reduction_and_loss_mask(make):
+    td = _batch(seed=2)
+    per = make(reduction="none")(td.clone())
+    total = make(reduction="sum")(td.clone())
+    mean = make()(td.clone())
+    keys = [k for k in mean.keys() if k.startswith("loss_")]
+    for key in keys:
+        assert per[key].shape == (B,)
+        torch.testing.assert_close(per[key].sum(), total[key])
+        torch.testing.assert_close(per[key].mean(), mean[key])
+    keep = torch.tensor([True, True, False, True, False, True])
+    masked = td.clone()
+    masked["collector", "mask"] = keep
+    out = make()(masked)
+    for key in keys:
+        torch.testing.assert_close(out[key], per[key][keep].mean())
+    with pytest.raises(ValueError, match="reduction"):
+        make(reduction="max")

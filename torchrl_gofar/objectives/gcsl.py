@@ -68,6 +68,13 @@ def _per_sample_actor_loss(
         return (pred - action).pow(2).sum(-1)
 
 
+def _check_reduction(reduction: str | None) -> str:
+    reduction = "mean" if reduction is None else reduction
+    if reduction not in ("none", "mean", "sum"):
+        raise ValueError(f"reduction must be 'none', 'mean' or 'sum', got {reduction!r}.")
+    return reduction
+
+
 def _check_keys(loss: LossModule, tensordict: TensorDictBase, name: str) -> None:
     missing = loss._missing_keys(tensordict)
     if missing:
@@ -98,6 +105,9 @@ class GCSLLoss(LazyInKeysMixin, LossModule):
     Keyword Args:
         actor_loss (str): ``"auto"`` (default: ``"nll"`` for a probabilistic
             actor, ``"mse"`` otherwise), ``"mse"`` or ``"nll"``.
+        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or
+            ``"none"``; the TorchRL loss mask (``("collector", "mask")``) drops
+            transitions.
 
     Examples:
         >>> import torch
@@ -140,9 +150,16 @@ class GCSLLoss(LazyInKeysMixin, LossModule):
     actor_network_params: TensorDictParams
     target_actor_network_params: TensorDictParams | None
 
-    def __init__(self, actor_network: TensorDictModule, *, actor_loss: str = "auto") -> None:
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        *,
+        actor_loss: str = "auto",
+        reduction: str | None = None,
+    ) -> None:
         self._in_keys = None
         super().__init__()
+        self.reduction = _check_reduction(reduction)
         self.actor_loss_type = _resolve_actor_loss(actor_network, actor_loss, "GCSLLoss")
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
 
@@ -158,8 +175,9 @@ class GCSLLoss(LazyInKeysMixin, LossModule):
         return self
 
     def actor_loss(self, tensordict: TensorDictBase) -> Tensor:
-        """The mean behaviour-cloning loss over the batch."""
-        return _per_sample_actor_loss(self, tensordict, self.tensor_keys.action).mean()
+        """The behaviour-cloning loss, reduced by ``reduction`` (the loss mask honoured)."""
+        per_sample = _per_sample_actor_loss(self, tensordict, self.tensor_keys.action)
+        return self._reduce_loss(per_sample, tensordict)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

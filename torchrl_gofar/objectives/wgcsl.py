@@ -33,6 +33,7 @@ from torchrl_gofar.objectives._common import (
 )
 from torchrl_gofar.objectives.gcsl import (
     _check_keys,
+    _check_reduction,
     _is_probabilistic,
     _per_sample_actor_loss,
     _resolve_actor_loss,
@@ -95,6 +96,9 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             ``"mse"`` otherwise), ``"mse"`` or ``"nll"``.
         loss_function (str): the critic's distance, ``"l2"`` (default),
             ``"l1"`` or ``"smooth_l1"``.
+        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or
+            ``"none"``; the TorchRL loss mask (``("collector", "mask")``) drops
+            transitions. Diagnostics are always means.
 
     Examples:
         >>> import torch
@@ -190,9 +194,11 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         target_bounds: tuple[float, float] | str | None = "auto",
         actor_loss: str = "auto",
         loss_function: str = "l2",
+        reduction: str | None = None,
     ) -> None:
         self._in_keys = None
         super().__init__()
+        self.reduction = _check_reduction(reduction)
         if advantage not in _ADVANTAGES:
             raise ValueError(f"advantage must be one of {_ADVANTAGES}, got {advantage!r}.")
         if max_weight is not None and not max_weight > 0:
@@ -307,8 +313,8 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         """``(loss_qvalue, Q(s, a))``: the TD loss on the data action."""
         action = tensordict.get(self.tensor_keys.action)
         q = self._q(tensordict, action, self.qvalue_network_params)
-        loss = distance_loss(q, target, loss_function=self.loss_function).mean()
-        return loss, q
+        per_sample = distance_loss(q, target, loss_function=self.loss_function).squeeze(-1)
+        return self._reduce_loss(per_sample, tensordict), q
 
     @torch.no_grad()
     def advantage(self, tensordict: TensorDictBase, target: Tensor, q_data: Tensor) -> Tensor:
@@ -335,7 +341,7 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> Tensor:
         """Weighted regression of the actor onto the data action."""
         per_sample = _per_sample_actor_loss(self, tensordict, self.tensor_keys.action)
-        return (weight.reshape(per_sample.shape) * per_sample).mean()
+        return self._reduce_loss(weight.reshape(per_sample.shape) * per_sample, tensordict)
 
     # -- forward -------------------------------------------------------------------
     @dispatch
