@@ -352,3 +352,36 @@ def test_ogbench_goal_fn_and_transitions_layout(task, full_state_task, tmp_path)
     np.savez(tmp_path / "bad.npz", observations=obs, actions=actions)
     with pytest.raises(DatasetError, match="lacks the keys"):
         load_ogbench_npz(tmp_path / "bad.npz", task)
+
+
+def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp_path):
+    import h5py
+
+    secret = tmp_path / "secret.bin"
+    secret.write_bytes(np.arange(1000, dtype=np.float64).tobytes())
+    cases = {}
+    # 1. the actions array stored in another file's bytes
+    _write_minari(tmp_path / "external", [3])
+    with h5py.File(tmp_path / "external" / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/actions"]
+        f["episode_0"].create_dataset(
+            "actions", shape=(3, ACT), dtype="f8", external=[(str(secret), 0, 3 * ACT * 8)]
+        )
+    cases["external"] = "external files"
+    # 2. an external link for the observations
+    _write_minari(tmp_path / "link", [3])
+    with h5py.File(tmp_path / "link" / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/observations"]
+        f["episode_0/observations"] = h5py.ExternalLink(str(secret), "/x")
+    cases["link"] = "links to another file"
+    # 3. a tiny file declaring a huge (compressed, never written) array
+    _write_minari(tmp_path / "huge", [3])
+    with h5py.File(tmp_path / "huge" / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/actions"]
+        f["episode_0"].create_dataset(
+            "actions", shape=(10**11, ACT), dtype="f8", chunks=(1024, ACT), compression="gzip"
+        )
+    cases["huge"] = "more than the file can hold"
+    for name, message in cases.items():
+        with pytest.raises(DatasetError, match=message):
+            load_minari(tmp_path / name, task)

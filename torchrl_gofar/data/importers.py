@@ -307,6 +307,38 @@ def _minari_files(path: Path) -> tuple[Path, Path | None]:
     return h5, None
 
 
+#: the largest total size a Minari HDF5 file may decompress to, as a multiple of its size
+MINARI_DECOMPRESSION_RATIO = 100
+
+
+def _read_h5_array(h5py, parent, key: str, where: str, budget: list[float]) -> np.ndarray:
+    """Read one HDF5 dataset, refusing what an untrusted file could abuse.
+
+    Refused: external links (another file's data), external raw storage (the
+    bytes of any file on disk presented as a dataset), virtual datasets, and
+    declared sizes beyond what the file can hold (``budget``: bytes left, shared
+    by every read of the file) -- checked before anything is allocated.
+    """
+    link = parent.get(key, getlink=True)
+    if isinstance(link, h5py.ExternalLink):
+        raise DatasetError(f"{where} is an external link to {link.filename!r}; refused.")
+    ds = parent[key]
+    if not isinstance(ds, h5py.Dataset):
+        raise DatasetError(f"{where} must be an array, got {type(ds).__name__}.")
+    if ds.external:
+        raise DatasetError(f"{where} keeps its data in external files {ds.external!r}; refused.")
+    if ds.is_virtual:
+        raise DatasetError(f"{where} is a virtual dataset (data from other files); refused.")
+    nbytes = int(np.prod(ds.shape, dtype=np.float64) * ds.dtype.itemsize)
+    if nbytes > budget[0]:
+        raise DatasetError(
+            f"{where} declares {nbytes} bytes ({ds.shape} x {ds.dtype}), more than the file "
+            "can hold; refused (a corrupt or crafted file)."
+        )
+    budget[0] -= nbytes
+    return ds[()]
+
+
 def load_minari(
     path: str | os.PathLike,
     task: str | GoalTask,
@@ -347,6 +379,9 @@ def load_minari(
                 f"{meta_path}: Minari data_format {fmt!r} is not supported (only 'hdf5')."
             )
     episodes = []
+    # what a file of this size can honestly decompress to (float data rarely compresses
+    # 20x; the margin keeps small test files working): a bound before any allocation
+    budget = [MINARI_DECOMPRESSION_RATIO * os.path.getsize(h5_path) + (64 << 20)]
     with h5py.File(h5_path, "r") as f:
         names = [k for k in f.keys() if re.fullmatch(r"episode_\d+", k)]
         names.sort(key=lambda k: int(k.split("_")[1]))
@@ -359,6 +394,9 @@ def load_minari(
                 "the dataset is incomplete."
             )
         for name in names:
+            for parent, key in ((f, name), (f[name], "observations")):
+                if isinstance(parent.get(key, getlink=True), h5py.ExternalLink):
+                    raise DatasetError(f"{h5_path}:{name} links to another file; refused.")
             group = f[name]
             obs = group.get("observations")
             if not isinstance(obs, h5py.Group) or not all(
@@ -373,14 +411,18 @@ def load_minari(
             for key in ("actions", "rewards", "terminations", "truncations"):
                 if key not in group:
                     raise DatasetError(f"{h5_path}:{name} lacks {key!r}.")
-            o = obs["observation"][()]
-            ag = obs["achieved_goal"][()]
-            dg = obs["desired_goal"][()]
+
+            def read(parent, key, where=f"{h5_path}:{name}"):  # noqa: B023 (used at once)
+                return _read_h5_array(h5py, parent, key, f"{where}/{key}", budget)
+
+            o = read(obs, "observation", f"{h5_path}:{name}/observations")
+            ag = read(obs, "achieved_goal", f"{h5_path}:{name}/observations")
+            dg = read(obs, "desired_goal", f"{h5_path}:{name}/observations")
             if not isinstance(group["actions"], h5py.Dataset):
                 raise DatasetError(f"{h5_path}:{name}/actions must be one array (a Box space).")
-            u = group["actions"][()]
-            rewards = np.asarray(group["rewards"][()]).reshape(-1)
-            term = np.asarray(group["terminations"][()]).reshape(-1).astype(bool)
+            u = read(group, "actions")
+            rewards = np.asarray(read(group, "rewards")).reshape(-1)
+            term = np.asarray(read(group, "terminations")).reshape(-1).astype(bool)
             length = len(u)
             for key, arr, want in (
                 ("observation", o, length + 1),
