@@ -515,3 +515,26 @@ def test_constructor_accepts_ted_tensordict(task):
         assert repr(again).startswith("EpisodicDataset(task='_TestDataToy'")
     with pytest.raises(DatasetError, match="JSON"):
         EpisodicDataset(td, task=task, metadata={"bad": object()})
+
+
+def test_save_cleans_what_an_interrupted_save_left_behind(task, tmp_path):
+    import os
+    import subprocess
+
+    path = tmp_path / "data"
+    _dataset(task).save(path)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f".data.partial-{dead.pid}-abc"
+    live = tmp_path / f".data.partial-{os.getpid()}-def"  # a save running right now
+    old = tmp_path / ".data.old-123"
+    for d in (stale, live, old):
+        d.mkdir()
+    second = _dataset(task, seed=1)
+    second.save(path, overwrite=True)
+    assert not stale.exists() and not old.exists() and live.exists()
+    # killed between moving the old dataset aside and moving the new one in: restored
+    os.rename(path, tmp_path / ".data.old-456")
+    with pytest.raises(FileExistsError):
+        _dataset(task, seed=2).save(path)  # the previous dataset is back in place
+    assert EpisodicDataset.load(path).checksum == second.checksum

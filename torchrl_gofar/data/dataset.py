@@ -53,6 +53,38 @@ FORMAT_VERSION = 1
 METADATA_FILE = "metadata.json"
 DATA_DIR = "data"
 _PARTIAL_MARK = ".partial-"
+_OLD_MARK = ".old-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _clean_leftovers(path: Path) -> None:
+    """Remove what an interrupted earlier save of ``path`` left behind.
+
+    ``.<name>.partial-<pid>-*``: a half-written dataset, removed once its writer
+    is dead. ``.<name>.old-*``: the previous dataset, moved aside just before
+    the new one took its place; removed when ``path`` holds a dataset, moved
+    back to ``path`` when the interruption came between the two renames.
+    """
+    for leftover in path.parent.glob(f".{path.name}{_PARTIAL_MARK}*"):
+        pid = leftover.name[len(f".{path.name}{_PARTIAL_MARK}") :].split("-", 1)[0]
+        if not pid.isdigit() or not _pid_alive(int(pid)):
+            _remove_tree(leftover)
+    for leftover in sorted(path.parent.glob(f".{path.name}{_OLD_MARK}*")):
+        if not path.exists() and (leftover / METADATA_FILE).is_file():
+            os.rename(leftover, path)  # the interrupted save never replaced it: restore
+        else:
+            _remove_tree(leftover)
+
+
 _CHUNK_BYTES = 8 << 20
 
 # distributions whose versions are recorded in metadata.json (where installed)
@@ -999,6 +1031,8 @@ class EpisodicDataset:
             the path written.
         """
         path = Path(path).absolute()
+        if path.parent.exists():
+            _clean_leftovers(path)  # may restore a dataset an interrupted save moved aside
         if path.exists():
             if not overwrite:
                 raise FileExistsError(
@@ -1009,13 +1043,13 @@ class EpisodicDataset:
                     f"{path} exists and is not a dataset directory; refusing to replace it."
                 )
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.parent / f".{path.name}{_PARTIAL_MARK}{uuid.uuid4().hex[:12]}"
+        tmp = path.parent / f".{path.name}{_PARTIAL_MARK}{os.getpid()}-{uuid.uuid4().hex[:12]}"
         tmp.mkdir()
         try:
             meta = self._write_tree(tmp)
             _fsync_tree(tmp)
             if path.exists():
-                old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:12]}"
+                old = path.parent / f".{path.name}{_OLD_MARK}{uuid.uuid4().hex[:12]}"
                 os.rename(path, old)
                 os.rename(tmp, path)
                 _remove_tree(old)
