@@ -78,6 +78,14 @@ RAW_FACTORIES: dict[str, Callable[[], Any]] = {}
 
 def _register_gymnasium_robotics() -> None:
     import gymnasium
+
+    try:  # gymnasium-robotics prints a notice about Adroit rewards on import; no task here
+        # uses Adroit, and the line in every run's log hid real messages
+        from farama_notifications import notifications
+
+        notifications.pop("gymnasium_robotics", None)
+    except ImportError:
+        pass
     import gymnasium_robotics
 
     gymnasium.register_envs(gymnasium_robotics)
