@@ -204,7 +204,7 @@ def test_nan_cell_is_never_best(tmp_path):
         write_run(tmp_path, "FetchSlide", algorithm, 0, final, [], sha="c" * 64)
     md = format_markdown(summarize(find_runs(tmp_path)), paper=False)
     dist = tables(section(md, "Final distance"))[0]
-    assert dist["FetchSlide"] == ["nan ± 0.000 (1)", "**0.200 ± 0.000 (1)**"]
+    assert dist["FetchSlide"] == ["nan (1 seed)", "**0.200 (1 seed)**"]
     assert dist["Average rank"] == ["—", "**1.00**"]
 
 

@@ -128,13 +128,18 @@ def _num(x: float, decimals: int) -> str:
 
 
 def format_cell(mean: float, std: float, n: int | None, decimals: int) -> str:
-    """``"mean ± std (n)"`` (without ``(n)`` when ``n`` is None).
+    """``"mean ± std (n)"`` (without ``(n)`` when ``n`` is None; no ``± std`` for one seed,
+    where a std over seeds does not exist).
 
     >>> format_cell(28.2, 0.61, 3, 2)
     '28.20 ± 0.61 (3)'
     >>> format_cell(0.0071, 0.0004, None, 3)
     '0.007 ± 0.000'
+    >>> format_cell(0.5, 0.0, 1, 2)
+    '0.50 (1 seed)'
     """
+    if n == 1:
+        return f"{_num(mean, decimals)} (1 seed)"
     cell = f"{_num(mean, decimals)} ± {_num(std, decimals)}"
     return cell if n is None else f"{cell} ({n})"
 
