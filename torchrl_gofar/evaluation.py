@@ -98,6 +98,7 @@ def evaluate(
     task: str | GoalTask | None = None,
     device: torch.device | str = "cpu",
     nonfinite_actions: str = "error",
+    progress: bool = False,
     **env_kwargs,
 ) -> EvaluationResult:
     """Roll out ``policy`` and compute the paper's metrics.
@@ -121,6 +122,7 @@ def evaluate(
             policy emits a NaN / inf action (the metrics of such a rollout
             mean nothing: the simulator silently clips or propagates it),
             ``"warn"`` warns and evaluates anyway.
+        progress: show a tqdm bar over the episodes.
         **env_kwargs: forwarded to ``make_env`` when ``env`` is a name.
 
     Returns:
@@ -144,8 +146,15 @@ def evaluate(
     rounds = math.ceil(episodes / copies)
 
     returns, distances, successes, lengths = [], [], [], []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=episodes, desc=f"evaluate {goal_task.name}", unit="ep", leave=False)
     try:
         for k in range(rounds):
+            if bar is not None:
+                bar.update(min(copies, episodes - k * copies))
             env.set_seed(seed + k)
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(steps, policy, break_when_any_done=False, auto_reset=True)
@@ -157,6 +166,8 @@ def evaluate(
             successes.append(s)
             lengths.append(n)
     finally:
+        if bar is not None:
+            bar.close()
         if owns_env:
             threads = torch.get_num_threads()
             env.close()

@@ -352,6 +352,8 @@ class Trainer:
                 gamma=self.cfg["algorithm"]["gamma"],
                 num_envs=e["num_envs"],
                 device=self.device,
+                # the final evaluation (100 episodes) takes minutes: show it
+                progress=self.cfg["progress"] and episodes >= 50,
             )
         summary = result.summary()
         row = {"update": self.update_count, "wall_time_s": round(self.wall_time, 3)}
