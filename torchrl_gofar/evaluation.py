@@ -153,8 +153,6 @@ def evaluate(
         bar = tqdm(total=episodes, desc=f"evaluate {goal_task.name}", unit="ep", leave=False)
     try:
         for k in range(rounds):
-            if bar is not None:
-                bar.update(min(copies, episodes - k * copies))
             env.set_seed(seed + k)
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(steps, policy, break_when_any_done=False, auto_reset=True)
@@ -165,6 +163,8 @@ def evaluate(
             distances.append(d)
             successes.append(s)
             lengths.append(n)
+            if bar is not None:
+                bar.update(min(copies, episodes - k * copies))
     finally:
         if bar is not None:
             bar.close()
