@@ -232,3 +232,20 @@ def test_iql_missing_next_keys_raise():
     del batch["next", "desired_goal"]
     with pytest.raises(KeyError):
         loss(batch)
+
+
+def test_ddpg_her_reduction_and_complete_out_keys():
+    import copy
+
+    td = relabeled_batch(8)
+    actor, critic = det_actor(), qvalue()
+    per = make_ddpg_her_loss(copy.deepcopy(actor), copy.deepcopy(critic), reduction="none")(
+        td.clone()
+    )
+    mean = make_ddpg_her_loss(copy.deepcopy(actor), copy.deepcopy(critic))(td.clone())
+    for key in ("loss_actor", "loss_value", "loss_action_l2"):
+        assert per[key].shape == (8,), key
+        torch.testing.assert_close(per[key].mean(), mean[key])
+    loss = make_ddpg_her_loss(copy.deepcopy(actor), copy.deepcopy(critic))
+    assert "loss_action_l2" in loss.out_keys
+    assert set(loss.out_keys) <= set(loss(td.clone()).keys())

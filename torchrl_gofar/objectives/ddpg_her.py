@@ -14,7 +14,7 @@ See ``docs/baselines/ddpg_her.md``.
 from __future__ import annotations
 
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import default_value_kwargs
 from torchrl.objectives.value import TD0Estimator
@@ -50,6 +50,11 @@ class ClampedTD0Estimator(TD0Estimator):
         return target.clamp(self.clamp_min, self.clamp_max)
 
 
+#: DDPGLoss's own outputs, read once (TorchRL's select_out_keys may later replace the
+#: class attribute by a property)
+_DDPG_OUT_KEYS = tuple(DDPGLoss.out_keys)
+
+
 class HERDDPGLoss(DDPGLoss):
     """TorchRL's :class:`~torchrl.objectives.DDPGLoss` with HER's two additions.
 
@@ -79,6 +84,7 @@ class HERDDPGLoss(DDPGLoss):
         delay_actor: bool = True,
         delay_value: bool = True,
         loss_function: str = "l2",
+        reduction: str | None = None,
     ) -> None:
         super().__init__(
             actor_network,
@@ -86,12 +92,24 @@ class HERDDPGLoss(DDPGLoss):
             loss_function=loss_function,
             delay_actor=delay_actor,
             delay_value=delay_value,
+            reduction=reduction,
         )
+        # complete out_keys: keyword-tensor calls and select_out_keys see the penalty too
+        self._out_keys = [*_DDPG_OUT_KEYS, "loss_action_l2"]
         self.target_clamp = None if target_clamp is None else tuple(target_clamp)
         self.action_l2 = float(action_l2)
         self.max_action = float(max_action)
         self.action_key = actor_network.out_keys[0]
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+
+    # a property (DDPGLoss has a plain list), which TorchRL's select_out_keys needs
+    @property
+    def out_keys(self) -> list:
+        return self.__dict__.get("_out_keys", [*_DDPG_OUT_KEYS, "loss_action_l2"])
+
+    @out_keys.setter
+    def out_keys(self, values) -> None:
+        self._out_keys = list(values)
 
     def make_value_estimator(self, value_type=None, **hyperparams):
         if value_type is None:
@@ -115,16 +133,15 @@ class HERDDPGLoss(DDPGLoss):
         self.value_type = ValueEstimators.TD0
         return self
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        out = super().forward(tensordict)
-        if self.action_l2 > 0:
-            td = tensordict.select(*self.actor_in_keys, strict=False).detach()
-            with self.actor_network_params.to_module(
-                self.actor_network, preserve_module_state=False
-            ):
-                td = self.actor_network(td)
-            action = td.get(self.action_key) / self.max_action
-            out.set("loss_action_l2", self.action_l2 * action.pow(2).mean())
+        out = DDPGLoss.forward.__wrapped__(self, tensordict)
+        td = tensordict.select(*self.actor_in_keys, strict=False).detach()
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        action = td.get(self.action_key) / self.max_action
+        per_sample = self.action_l2 * action.pow(2).mean(-1)
+        out.set("loss_action_l2", self._reduce_loss(per_sample, tensordict))
         return out
 
 
@@ -144,6 +161,7 @@ def make_ddpg_her_loss(
     delay_actor: bool = True,
     delay_value: bool = True,
     loss_function: str = "l2",
+    reduction: str | None = None,
 ) -> HERDDPGLoss:
     r"""Goal-conditioned DDPG for offline data (the GoFAR paper's DDPG baseline).
 
@@ -180,7 +198,7 @@ def make_ddpg_her_loss(
         >>> import torch
         >>> from torch import nn
         >>> from tensordict import TensorDict
-        >>> from tensordict.nn import TensorDictModule
+        >>> from tensordict.nn import TensorDictModule, dispatch
         >>> from torchrl_gofar.objectives import make_ddpg_her_loss
         >>> class Cat(nn.Module):
         ...     def __init__(self, n_in, n_out):
@@ -222,4 +240,5 @@ def make_ddpg_her_loss(
         delay_actor=delay_actor,
         delay_value=delay_value,
         loss_function=loss_function,
+        reduction=reduction,
     )
