@@ -102,7 +102,6 @@ class Variant:
         rec = MatmulRecorder()
         with rec:
             made = self.run(1)
-        rec.calls = [c for c in rec.calls]  # per update below
         rec.per_update = made
         return rec
 

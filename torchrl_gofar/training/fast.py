@@ -424,13 +424,14 @@ class FastGoFARStep:
     def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
         loss = algorithm.loss
         value_module = _tensordict_module(loss.value_network)
+        value_chain = _Chain.from_module(value_module.mlp)
         chains = {
             "actor": _Chain.from_module(_tensordict_module(loss.actor_network).mlp).layers,
-            "value": _Chain.from_module(value_module.mlp).layers,
+            "value": value_chain.layers,
         }
         if loss.delay_value:
             chains["target_value"] = _target_tensors(
-                _Chain.from_module(value_module.mlp), value_module, loss.target_value_network_params
+                value_chain, value_module, loss.target_value_network_params
             )
         if algorithm.discriminator_loss is not None:
             net = algorithm.discriminator_loss.discriminator_network
