@@ -538,3 +538,101 @@ def test_save_cleans_what_an_interrupted_save_left_behind(task, tmp_path):
     with pytest.raises(FileExistsError):
         _dataset(task, seed=2).save(path)  # the previous dataset is back in place
     assert EpisodicDataset.load(path).checksum == second.checksum
+
+
+# --------------------------------------------------------------------------- reliability
+
+
+def test_nan_and_inf_are_refused_where_data_enters(task, tmp_path):
+    from torchrl_gofar.data import DatasetNonFiniteError
+
+    obs, ag, goal, u = _episodes(4)
+    obs[2, 0, 3] = float("nan")  # episode 2's first state: row 2 * T of "observation" only
+    with pytest.raises(DatasetNonFiniteError, match=rf"'observation'.*1 row.*row {2 * T}\b"):
+        EpisodicDataset.from_episodes(obs, ag, goal, u, task=task)
+    bad = EpisodicDataset.from_episodes(obs, ag, goal, u, task=task, allow_nonfinite=True)
+    good = _dataset(task, e=3)
+    with pytest.raises(DatasetNonFiniteError, match="saving to"):
+        bad.save(tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
+    bad.save(tmp_path / "bad", allow_nonfinite=True)
+    with pytest.raises(DatasetNonFiniteError, match=r"'observation'"):
+        EpisodicDataset.load(tmp_path / "bad")
+    assert len(EpisodicDataset.load(tmp_path / "bad", allow_nonfinite=True)) == len(bad)
+    with pytest.raises(DatasetNonFiniteError):
+        EpisodicDataset.concat([good, bad])
+    assert len(EpisodicDataset.concat([good, bad], allow_nonfinite=True)) == len(good) + len(bad)
+    with pytest.raises(DatasetNonFiniteError):
+        EpisodicDataset.mix([(good, 3 / 7), (bad, 4 / 7)], num_episodes=7, seed=0)  # all
+    inf_actions = u.clone()
+    inf_actions[0, 0, 0] = float("inf")
+    with pytest.raises(DatasetNonFiniteError, match="'action'.*row 0"):
+        EpisodicDataset.from_episodes(obs.nan_to_num(), ag, goal, inf_actions, task=task)
+
+
+_FULL_DISK_SCRIPT = r"""
+import errno, os, sys, torch
+sys.path.insert(0, {tests!r})
+from toy_tasks import toy_task
+from torchrl_gofar.envs.registry import register_task
+from torchrl_gofar.data import EpisodicDataset, DatasetWriteError
+task = register_task(toy_task("_FullDiskToy", 64, 3, 2, 50), overwrite=True)
+def make(e, seed):
+    g = torch.Generator().manual_seed(seed)
+    return EpisodicDataset.from_episodes(
+        torch.randn(e, 51, 64, generator=g), torch.randn(e, 51, 3, generator=g),
+        torch.randn(e, 50, 3, generator=g), torch.rand(e, 50, 2, generator=g) * 2 - 1, task=task)
+root = {root!r}
+small = make(10, 0)  # ~0.3 MiB
+small.save(os.path.join(root, "ds"))
+mode = sys.argv[1]
+if mode == "fallocate":  # free space misreported: the block reservation must catch it
+    import shutil
+    real = shutil.disk_usage
+    shutil.disk_usage = lambda p: real(p)._replace(free=1 << 50)
+elif mode == "no_fallocate":  # a filesystem without fallocate: ordinary writes instead
+    def refuse(fd, offset, length):
+        raise OSError(errno.EOPNOTSUPP, "not supported")
+    os.posix_fallocate = refuse
+    import shutil
+    real = shutil.disk_usage
+    shutil.disk_usage = lambda p: real(p)._replace(free=1 << 50)
+try:
+    make(200, 1).save(os.path.join(root, "ds"), overwrite=True)  # ~6 MiB onto a 2 MiB disk
+except DatasetWriteError as err:
+    print("REFUSED", err)
+print("LOADS", EpisodicDataset.load(os.path.join(root, "ds")).checksum == small.checksum)
+print("LEFT", sorted(os.listdir(root)))
+"""
+
+
+@pytest.mark.parametrize("mode", ["free_space", "fallocate", "no_fallocate"])
+def test_a_full_disk_is_a_clear_error_not_a_signal(tmp_path, mode):
+    """A save onto a full disk (a real 2 MiB tmpfs) raises, keeps the old dataset, cleans up.
+
+    It used to die with SIGBUS (exit 135) from writes through the memory map.
+    """
+    import subprocess
+    import sys
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if (
+        os.geteuid() != 0
+        or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)], capture_output=True
+        ).returncode
+    ):
+        pytest.skip("needs root to mount a small tmpfs")
+    try:
+        script = _FULL_DISK_SCRIPT.format(tests=str(Path(__file__).parent), root=str(disk))
+        out = subprocess.run(
+            [sys.executable, "-c", script, mode], capture_output=True, text=True, timeout=120
+        )
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])  # 135 = SIGBUS
+    assert "REFUSED [Errno 28] could not save the dataset to" in out.stdout
+    assert "nothing was changed there" in out.stdout
+    assert "LOADS True" in out.stdout  # the previous dataset is intact
+    assert "LEFT ['ds']" in out.stdout  # no partial directory left behind

@@ -385,3 +385,41 @@ def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp
     for name, message in cases.items():
         with pytest.raises(DatasetError, match=message):
             load_minari(tmp_path / name, task)
+
+
+# --------------------------------------------------------------------------- declared sizes, NaN
+
+
+def test_crafted_declared_sizes_are_refused_without_allocating(task, tmp_path):
+    import struct
+    import zipfile
+
+    # a 12-byte pickle asking for a 10 TiB byte string (was: MemoryError)
+    huge = tmp_path / "huge.pkl"
+    huge.write_bytes(b"\x80\x04\x8e" + struct.pack("<Q", 10 * 2**40) + b"abc")
+    with pytest.raises(DatasetError, match="refused before allocating"):
+        load_gofar_pickle(huge, task)
+    # an .npz whose observations header declares 10^12 rows that are not there
+    path = tmp_path / "crafted.npz"
+    np.savez(path, actions=np.zeros((3, 2), np.float32), terminals=np.ones(3, np.float32))
+    header = {"descr": "<f4", "fortran_order": False, "shape": (10**12, 4)}
+    with zipfile.ZipFile(path, "a") as z, z.open("observations.npy", "w") as f:
+        np.lib.format.write_array_header_1_0(f, header)
+        f.write(b"\0" * 64)
+    with pytest.raises(DatasetError, match="observations.npy declares 16000000000000 bytes"):
+        load_ogbench_npz(path, task)
+    path.write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="not a valid .npz"):
+        load_ogbench_npz(path, task)
+
+
+def test_importers_refuse_nan_unless_allowed(task, tmp_path):
+    from torchrl_gofar.data import DatasetNonFiniteError
+
+    buf = _buffer()
+    buf["u"][1, 2, 0] = np.nan
+    path = tmp_path / "buffer.pkl"
+    path.write_bytes(pickle.dumps(buf, protocol=4))
+    with pytest.raises(DatasetNonFiniteError, match=rf"'action'.*row {1 * T + 2}"):
+        load_gofar_pickle(path, task)
+    assert len(load_gofar_pickle(path, task, allow_nonfinite=True)) == 3 * T

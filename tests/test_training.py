@@ -312,7 +312,9 @@ def test_nan_in_the_dataset_is_refused_before_training(cache, tmp_path):
     source = EpisodicDataset.load(cache / "FetchReach-random-500-seed0")
     data = source.data.clone()
     data["observation"][123, 4] = float("nan")
-    EpisodicDataset(data, "FetchReach").save(tmp_path / "nan-data")
+    EpisodicDataset(data, "FetchReach", allow_nonfinite=True).save(
+        tmp_path / "nan-data", allow_nonfinite=True
+    )
     cfg = tiny(cache, tmp_path / "run", dataset={"path": str(tmp_path / "nan-data")})
     with pytest.raises(DatasetError, match=r"'observation'.*row 123"):
         train(cfg, log=lambda *_: None)

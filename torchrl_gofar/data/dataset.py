@@ -18,10 +18,12 @@ See ``docs/data.md`` for the on-disk format, the metadata and the checksum.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import platform
+import re
 import shutil
 import uuid
 import warnings
@@ -54,6 +56,7 @@ METADATA_FILE = "metadata.json"
 DATA_DIR = "data"
 _PARTIAL_MARK = ".partial-"
 _OLD_MARK = ".old-"
+_PARTIAL_NAME = re.compile(r"\..+\.partial-(\d+)-[0-9a-f]{12}")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -70,13 +73,21 @@ def _clean_leftovers(path: Path) -> None:
     """Remove what an interrupted earlier save of ``path`` left behind.
 
     ``.<name>.partial-<pid>-*``: a half-written dataset, removed once its writer
-    is dead. ``.<name>.old-*``: the previous dataset, moved aside just before
+    is dead (those of other datasets in the same directory too). ``.<name>.old-*``: the previous dataset, moved aside just before
     the new one took its place; removed when ``path`` holds a dataset, moved
     back to ``path`` when the interruption came between the two renames.
     """
-    for leftover in path.parent.glob(f".{path.name}{_PARTIAL_MARK}*"):
-        pid = leftover.name[len(f".{path.name}{_PARTIAL_MARK}") :].split("-", 1)[0]
-        if not pid.isdigit() or not _pid_alive(int(pid)):
+    for leftover in path.parent.glob(f".*{_PARTIAL_MARK}*"):
+        # any dataset's half-written directory whose writer is dead: it can only hold
+        # disk space (a full disk is the usual way such a save dies)
+        own = f".{path.name}{_PARTIAL_MARK}"
+        if leftover.name.startswith(own):
+            pid = leftover.name[len(own) :].split("-", 1)[0]
+        elif (found := _PARTIAL_NAME.fullmatch(leftover.name)) is not None:
+            pid = found.group(1)
+        else:
+            continue
+        if leftover.is_dir() and (not pid.isdigit() or not _pid_alive(int(pid))):
             _remove_tree(leftover)
     for leftover in sorted(path.parent.glob(f".{path.name}{_OLD_MARK}*")):
         if not path.exists() and (leftover / METADATA_FILE).is_file():
@@ -122,6 +133,14 @@ class DatasetTaskMismatchError(DatasetError):
     """A dataset was collected for another task (or other shapes) than the one asked for."""
 
 
+class DatasetNonFiniteError(DatasetError):
+    """A float column holds NaN or inf (pass ``allow_nonfinite=True`` to accept it)."""
+
+
+class DatasetWriteError(OSError):
+    """A dataset could not be written (e.g. the disk is full); nothing at the target changed."""
+
+
 # --------------------------------------------------------------------------- helpers
 
 
@@ -143,6 +162,25 @@ def _leaves(data: TensorDictBase) -> dict[str, Tensor]:
             )
         out[_key_str(key)] = value
     return dict(sorted(out.items()))
+
+
+def check_finite(data: TensorDictBase, where: str = "the dataset") -> None:
+    """Raise :class:`DatasetNonFiniteError` if a float column of ``data`` holds NaN or inf.
+
+    The message names the column, how many rows are bad and the first one, so
+    that the episode can be found and fixed.
+    """
+    for key, column in _leaves(data).items():
+        if not column.is_floating_point() or column.numel() == 0:
+            continue
+        bad = ~torch.isfinite(column.reshape(column.shape[0], -1)).all(-1)
+        if bool(bad.any()):
+            rows = bad.nonzero().reshape(-1)
+            raise DatasetNonFiniteError(
+                f"{where}: column {key!r} holds NaN or inf in {rows.numel()} row(s), the first "
+                f"is row {int(rows[0])}; NaN in the data turns every trained weight into NaN. "
+                "Fix or drop those episodes (or pass allow_nonfinite=True to keep them)."
+            )
 
 
 def _spec_header(key: str, dtype: str, shape: Sequence[int]) -> bytes:
@@ -207,6 +245,29 @@ def _fsync_tree(root: Path) -> None:
         dirs.append(Path(dirpath))
     for d in reversed(dirs):
         _fsync_path(d)
+
+
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _reserve(path: Path, nbytes: int) -> None:
+    """Allocate ``nbytes`` of disk for ``path`` now (ENOSPC here, not SIGBUS later)."""
+    if nbytes == 0:
+        return
+    fd = os.open(path, os.O_RDWR)
+    try:
+        try:
+            os.posix_fallocate(fd, 0, nbytes)
+        except OSError as err:
+            if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
+                raise
+            # no fallocate on this filesystem: ordinary writes, which fail with ENOSPC
+            chunk = bytes(1 << 20)
+            os.lseek(fd, 0, os.SEEK_SET)
+            for start in range(0, nbytes, len(chunk)):
+                os.write(fd, chunk[: min(len(chunk), nbytes - start)])
+    finally:
+        os.close(fd)
 
 
 def _remove_tree(path: Path) -> None:
@@ -402,9 +463,11 @@ class EpisodicDataset:
         data: TensorDictBase,
         task: str | GoalTask,
         metadata: Mapping[str, Any] | None = None,
+        *,
+        allow_nonfinite: bool = False,
     ) -> None:
         task_obj = get_task(task)
-        self._setup(data, task_obj, task_obj.name, metadata)
+        self._setup(data, task_obj, task_obj.name, metadata, allow_nonfinite=allow_nonfinite)
 
     def _setup(
         self,
@@ -416,11 +479,14 @@ class EpisodicDataset:
         checksum: str | None = None,
         path: Path | None = None,
         file_metadata: dict | None = None,
+        allow_nonfinite: bool = False,
     ) -> None:
         if not isinstance(data, TensorDictBase):
             raise DatasetError(f"expected a TensorDict, got {type(data).__name__}.")
         dims = _dims_of(task, data)
         _validate_layout(data, dims)
+        if not allow_nonfinite:
+            check_finite(data, str(path) if path is not None else "the dataset")
         meta = dict(metadata or {})
         try:
             json.dumps(meta)
@@ -579,6 +645,7 @@ class EpisodicDataset:
         is_success=None,
         terminated=None,
         metadata: Mapping[str, Any] | None = None,
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
         """Build a dataset from flat ``[N, dim]`` transition arrays stored episode by episode.
 
@@ -650,7 +717,7 @@ class EpisodicDataset:
         data = TensorDict(batch_size=[n])
         for key, value in tensors.items():
             data.set(key, value)
-        return cls(data, task, metadata)
+        return cls(data, task, metadata, allow_nonfinite=allow_nonfinite)
 
     @classmethod
     def from_episodes(
@@ -665,6 +732,7 @@ class EpisodicDataset:
         is_success=None,
         terminated=None,
         metadata: Mapping[str, Any] | None = None,
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
         """Build a dataset from episode-major arrays of fixed-length episodes.
 
@@ -721,6 +789,7 @@ class EpisodicDataset:
             is_success=flat(is_success, "is_success"),
             terminated=flat(terminated, "terminated"),
             metadata=metadata,
+            allow_nonfinite=allow_nonfinite,
         )
 
     @classmethod
@@ -730,6 +799,7 @@ class EpisodicDataset:
         *,
         task: str | GoalTask,
         metadata: Mapping[str, Any] | None = None,
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
         """Build a dataset from a list of (possibly variable-length) episodes.
 
@@ -797,6 +867,7 @@ class EpisodicDataset:
             episode_length=torch.tensor(lengths, dtype=torch.int64),
             task=task,
             metadata=metadata,
+            allow_nonfinite=allow_nonfinite,
             **opt,
         )
 
@@ -806,8 +877,13 @@ class EpisodicDataset:
         cls,
         datasets: Sequence[EpisodicDataset],
         metadata: Mapping[str, Any] | None = None,
+        *,
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
-        """Concatenate datasets of the same task (episodes renumbered, order kept)."""
+        """Concatenate datasets of the same task (episodes renumbered, order kept).
+
+        NaN / inf in a float column is refused unless ``allow_nonfinite=True``.
+        """
         datasets = list(datasets)
         _check_compatible(datasets)
         data = torch.cat([d.data.to(datasets[0].device) for d in datasets], 0)
@@ -824,7 +900,7 @@ class EpisodicDataset:
                 "seeds": [d.metadata.get("seeds") for d in datasets],
                 "concat": [_source_summary(d) for d in datasets],
             }
-        return _like(datasets[0], data, metadata)
+        return _like(datasets[0], data, metadata, allow_nonfinite)
 
     @classmethod
     def mix(
@@ -835,6 +911,7 @@ class EpisodicDataset:
         num_episodes: int | None = None,
         seed: int,
         metadata: Mapping[str, Any] | None = None,
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
         """Build a mixture of whole episodes drawn without replacement from each source.
 
@@ -850,6 +927,7 @@ class EpisodicDataset:
             seed: seeds the episode choice and the shuffle of episode order.
             metadata: extra user metadata (the composition is always recorded
                 under ``"mixture"``).
+            allow_nonfinite: accept NaN / inf in float columns (refused by default).
 
         The source of an episode is not recorded in the data (as in the paper's
         G.3); episodes are shuffled so that their order does not reveal it.
@@ -942,7 +1020,7 @@ class EpisodicDataset:
             "num_episodes": int(lengths.numel()),
             "components": composition,
         }
-        return _like(datasets[0], out, meta)
+        return _like(datasets[0], out, meta, allow_nonfinite)
 
     # ------------------------------------------------------------------ replay buffer
     def to_replay_buffer(
@@ -1017,7 +1095,9 @@ class EpisodicDataset:
         out["metadata_sha256"] = _metadata_digest(out)
         return out
 
-    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+    def save(
+        self, path: str | os.PathLike, *, overwrite: bool = False, allow_nonfinite: bool = False
+    ) -> Path:
         """Write the dataset to the directory ``path``, atomically.
 
         The tensors are written as tensordict memory-mapped files under
@@ -1027,10 +1107,18 @@ class EpisodicDataset:
         directory that loads. An existing ``path`` is refused unless
         ``overwrite=True`` (and then only if it is a dataset or empty).
 
+        The files' disk blocks are reserved before any byte is written through
+        the memory map, so a full disk is a :class:`DatasetWriteError` (the
+        temporary directory removed, an existing dataset at ``path`` intact),
+        never a ``SIGBUS``. NaN / inf in a float column is refused unless
+        ``allow_nonfinite=True``.
+
         Returns:
             the path written.
         """
         path = Path(path).absolute()
+        if not allow_nonfinite:
+            check_finite(self._data, f"saving to {path}")
         if path.parent.exists():
             _clean_leftovers(path)  # may restore a dataset an interrupted save moved aside
         if path.exists():
@@ -1046,8 +1134,17 @@ class EpisodicDataset:
         tmp = path.parent / f".{path.name}{_PARTIAL_MARK}{os.getpid()}-{uuid.uuid4().hex[:12]}"
         tmp.mkdir()
         try:
-            meta = self._write_tree(tmp)
-            _fsync_tree(tmp)
+            try:
+                meta = self._write_tree(tmp)
+                _fsync_tree(tmp)
+            except OSError as err:
+                if err.errno not in _DISK_FULL:
+                    raise
+                raise DatasetWriteError(
+                    err.errno,
+                    f"could not save the dataset to {path}: {os.strerror(err.errno)} "
+                    f"(it needs {self._nbytes() / 2**20:.1f} MiB); nothing was changed there",
+                ) from None
             if path.exists():
                 old = path.parent / f".{path.name}{_OLD_MARK}{uuid.uuid4().hex[:12]}"
                 os.rename(path, old)
@@ -1068,7 +1165,16 @@ class EpisodicDataset:
         data = self._data
         if self.device.type != "cpu":
             data = data.cpu()
-        written = data.memmap(root / DATA_DIR, copy_existing=True)
+        needed = self._nbytes()
+        free = shutil.disk_usage(root).free
+        if needed > free:
+            raise OSError(errno.ENOSPC, f"{needed} bytes to write, {free} free")
+        # A write through a memory map into a sparse file faults (SIGBUS) when the disk
+        # is full; reserving every file's blocks first turns that into an ENOSPC here.
+        written = data.memmap_like(root / DATA_DIR, existsok=False)
+        for tensor in _leaves(written).values():
+            _reserve(Path(tensor.filename), tensor.numel() * tensor.element_size())
+        written.update_(data)
         files = {}
         for key, tensor in _leaves(written).items():
             rel = Path(tensor.filename).absolute().relative_to(root.absolute())
@@ -1089,6 +1195,9 @@ class EpisodicDataset:
             os.fsync(f.fileno())
         return meta
 
+    def _nbytes(self) -> int:
+        return sum(t.numel() * t.element_size() for t in _leaves(self._data).values())
+
     @classmethod
     def load(
         cls,
@@ -1097,6 +1206,7 @@ class EpisodicDataset:
         *,
         verify: bool = True,
         device: torch.device | str = "cpu",
+        allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
         """Load a dataset written by :meth:`save`, memory-mapping its tensors.
 
@@ -1111,6 +1221,8 @@ class EpisodicDataset:
                 warning; sizes, metadata and layout are always checked.
             device: ``"cpu"`` keeps the tensors memory-mapped; another device
                 copies them there.
+            allow_nonfinite: accept NaN / inf in float columns (by default a
+                :class:`DatasetNonFiniteError` names the column and first row).
 
         Raises:
             FileNotFoundError: no directory at ``path``.
@@ -1199,8 +1311,9 @@ class EpisodicDataset:
                 checksum=meta["checksum"]["value"],
                 path=path,
                 file_metadata=meta,
+                allow_nonfinite=allow_nonfinite,
             )
-        except DatasetTaskMismatchError:
+        except (DatasetTaskMismatchError, DatasetNonFiniteError):
             raise
         except DatasetError as err:
             raise DatasetCorruptedError(f"{path}: {err}") from err
@@ -1261,9 +1374,11 @@ def _source_summary(d: EpisodicDataset) -> dict:
     }
 
 
-def _like(template: EpisodicDataset, data: TensorDictBase, metadata) -> EpisodicDataset:
+def _like(
+    template: EpisodicDataset, data: TensorDictBase, metadata, allow_nonfinite: bool = False
+) -> EpisodicDataset:
     obj = EpisodicDataset.__new__(EpisodicDataset)
-    obj._setup(data, template.task, template.task_name, metadata)
+    obj._setup(data, template.task, template.task_name, metadata, allow_nonfinite=allow_nonfinite)
     return obj
 
 

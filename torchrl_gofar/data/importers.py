@@ -19,12 +19,15 @@ import _compat_pickle
 import collections
 import hashlib
 import importlib
+import io
 import json
 import os
 import pickle
+import pickletools
 import re
 import uuid
 import warnings
+import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -138,16 +141,66 @@ class RestrictedUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError("forbidden persistent id in the pickle.")
 
 
+def _check_pickle_lengths(path: Path, data: bytes) -> None:
+    """Refuse a pickle whose opcodes declare more bytes than the file holds.
+
+    The unpickler allocates a declared length before reading it (a 60-byte file
+    can ask for 10 TiB: ``MemoryError``); ``pickletools.genops`` over the bytes in
+    memory reads at most what is there, so the scan itself is bounded.
+    """
+    try:
+        for _ in pickletools.genops(io.BytesIO(data)):
+            pass
+    except ValueError as err:
+        raise DatasetError(
+            f"{path} is not a valid pickle ({err}); refused before allocating anything "
+            "(a truncated, corrupt or crafted file)."
+        ) from None
+
+
 def _safe_pickle_load(path: Path) -> Any:
-    with open(path, "rb") as f:
-        try:
-            return RestrictedUnpickler(f).load()
-        except pickle.UnpicklingError as err:
-            raise pickle.UnpicklingError(f"{path}: {err}") from None
-        except (EOFError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
-            raise DatasetError(
-                f"{path} is not a valid (or is a truncated) pickle: {type(err).__name__}: {err}"
-            ) from None
+    data = path.read_bytes()
+    _check_pickle_lengths(path, data)
+    try:
+        # arrays are rebuilt from bytes present in the file: numpy checks their sizes
+        return RestrictedUnpickler(io.BytesIO(data)).load()
+    except pickle.UnpicklingError as err:
+        raise pickle.UnpicklingError(f"{path}: {err}") from None
+    except (EOFError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
+        raise DatasetError(
+            f"{path} is not a valid (or is a truncated) pickle: {type(err).__name__}: {err}"
+        ) from None
+
+
+def _check_npz_sizes(path: Path) -> None:
+    """Refuse an ``.npz`` member whose ``.npy`` header declares more data than it holds.
+
+    ``np.load`` allocates the declared array before reading a zip member, so a
+    crafted header is a ``MemoryError``; here each header is read first and its
+    size checked against the member's size and a budget of 100x the file's size
+    (+64 MiB) shared by all members (a decompression bomb is refused too).
+    """
+    budget = 100 * path.stat().st_size + (64 << 20)
+    try:
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with z.open(info) as fp:
+                    version = np.lib.format.read_magic(fp)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+                nbytes = int(np.prod(shape, dtype=np.float64) * dtype.itemsize)
+                if nbytes > info.file_size or nbytes > budget:
+                    raise DatasetError(
+                        f"{path}: {info.filename} declares {nbytes} bytes ({list(shape)} x "
+                        f"{dtype}), more than the file holds; refused (a corrupt or crafted file)."
+                    )
+                budget -= nbytes
+    except (zipfile.BadZipFile, ValueError, EOFError) as err:
+        raise DatasetError(f"{path} is not a valid .npz file: {err}") from None
 
 
 def load_gofar_pickle(
@@ -155,6 +208,7 @@ def load_gofar_pickle(
     task: str | GoalTask,
     *,
     metadata: Mapping[str, Any] | None = None,
+    allow_nonfinite: bool = False,
 ) -> EpisodicDataset:
     """Load a GoFAR / WGCSL ``buffer.pkl`` without executing pickle code.
 
@@ -164,6 +218,7 @@ def load_gofar_pickle(
             (other keys are ignored and listed in the metadata).
         task: the task the buffer was collected on; its dims are checked.
         metadata: extra user metadata.
+        allow_nonfinite: accept NaN / inf (refused by default, naming the key and row).
 
     Rewards and ``is_success`` are recomputed with the task's functions of
     (next achieved goal, goal); episodes are never terminated (truncated at T).
@@ -223,7 +278,13 @@ def load_gofar_pickle(
     }
     meta.update(metadata or {})
     return EpisodicDataset.from_episodes(
-        arrays["o"], arrays["ag"], arrays["g"], arrays["u"], task=task, metadata=meta
+        arrays["o"],
+        arrays["ag"],
+        arrays["g"],
+        arrays["u"],
+        task=task,
+        metadata=meta,
+        allow_nonfinite=allow_nonfinite,
     )
 
 
@@ -345,6 +406,7 @@ def load_minari(
     *,
     recompute_reward: bool = True,
     metadata: Mapping[str, Any] | None = None,
+    allow_nonfinite: bool = False,
 ) -> EpisodicDataset:
     """Load a Minari dataset (HDF5 storage) from a local directory, without ``minari``.
 
@@ -360,6 +422,7 @@ def load_minari(
         recompute_reward: recompute rewards with the task's ``reward_fn``
             (default) or keep the file's. ``is_success`` is always recomputed.
         metadata: extra user metadata.
+        allow_nonfinite: accept NaN / inf (refused by default, naming the key and row).
 
     Episodes are read in the order of their numeric ids; an episode may only be
     terminated at its last step (its end is truncated otherwise).
@@ -470,7 +533,9 @@ def load_minari(
         },
     }
     meta.update(metadata or {})
-    return EpisodicDataset.from_episode_list(episodes, task=task, metadata=meta)
+    return EpisodicDataset.from_episode_list(
+        episodes, task=task, metadata=meta, allow_nonfinite=allow_nonfinite
+    )
 
 
 # --------------------------------------------------------------------------- OGBench
@@ -482,6 +547,7 @@ def load_ogbench_npz(
     *,
     achieved_goal_fn: Callable[[np.ndarray], Any] | None = None,
     metadata: Mapping[str, Any] | None = None,
+    allow_nonfinite: bool = False,
 ) -> EpisodicDataset:
     """Load an OGBench ``.npz`` dataset.
 
@@ -501,9 +567,12 @@ def load_ogbench_npz(
     ``desired_goal`` is set to the episode's final achieved goal (hindsight
     relabeling replaces it in training). Rewards / ``is_success`` come from
     the task's functions; trajectory ends are truncations (never terminations).
+    NaN / inf are refused unless ``allow_nonfinite=True``; every ``.npy``
+    header's declared size is checked against the file before anything is read.
     """
     task = get_task(task)
     path = Path(path)
+    _check_npz_sizes(path)
     with np.load(path, allow_pickle=False) as f:
         files = set(f.files)
         missing = [k for k in ("observations", "actions", "terminals") if k not in files]
@@ -602,4 +671,5 @@ def load_ogbench_npz(
         episode_length=lengths,
         task=task,
         metadata=meta,
+        allow_nonfinite=allow_nonfinite,
     )

@@ -600,22 +600,11 @@ class Trainer:
 
 
 def _check_finite(dataset) -> None:
-    """Refuse a dataset with NaN / inf in a float column: it would train every weight to NaN."""
-    from torchrl_gofar.data import DatasetError
+    """Refuse NaN / inf even in a dataset loaded with ``allow_nonfinite=True``: training on
+    it would turn every weight into NaN."""
+    from torchrl_gofar.data.dataset import check_finite
 
-    data = dataset.data
-    for key in data.keys(include_nested=True, leaves_only=True):
-        column = data.get(key)
-        if not column.is_floating_point():
-            continue
-        bad = ~torch.isfinite(column.reshape(column.shape[0], -1)).all(-1)
-        if bool(bad.any()):
-            rows = torch.nonzero(bad).flatten()
-            raise DatasetError(
-                f"{dataset.path or 'the dataset'}: column {key!r} holds NaN or inf in "
-                f"{rows.numel()} row(s), the first at row {int(rows[0])}; training on it would "
-                "turn every weight into NaN. Fix or drop those episodes first."
-            )
+    check_finite(dataset.data, str(dataset.path or "the dataset"))
 
 
 class _TensorDictStep:
