@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from torchrl_gofar.data import EpisodicDataset
+from torchrl_gofar.data import DatasetError, EpisodicDataset
 from torchrl_gofar.envs import available_tasks, get_task
 from torchrl_gofar.training.datasets import collect_composition
 
@@ -95,4 +95,7 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (DatasetError, OSError) as err:
+        sys.exit(f"error: {err}")  # one line: what went wrong and what to do

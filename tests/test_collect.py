@@ -123,6 +123,24 @@ def test_resume_refuses_shards_of_another_collection(tmp_path):
         )
 
 
+def test_a_damaged_shard_or_manifest_is_named_and_recoverable(tmp_path):
+    from torchrl_gofar.data import DatasetCorruptedError
+
+    work = tmp_path / "shards"
+    kwargs = dict(num_episodes=4, shard_episodes=2, num_workers=0, seed=3, progress=False)
+    first = collect("FetchReach", "random", work_dir=work, **kwargs)
+    shard = work / "shard_000001.pt"
+    shard.write_bytes(shard.read_bytes()[:100])  # truncated (e.g. copied from a full disk)
+    with pytest.raises(DatasetCorruptedError, match=r"shard_000001.pt is unreadable.*delete it"):
+        collect("FetchReach", "random", work_dir=work, **kwargs)
+    shard.unlink()  # what the message says to do: only that shard is collected again
+    again = collect("FetchReach", "random", work_dir=work, **kwargs)
+    assert again.compute_checksum() == first.compute_checksum()
+    (work / "manifest.json").write_text('{"task": "FetchRe')
+    with pytest.raises(DatasetCorruptedError, match=r"manifest.json is not valid JSON.*remove"):
+        collect("FetchReach", "random", work_dir=work, **kwargs)
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for status in Path("/proc").glob("[0-9]*/status"):

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_gofar.data.dataset import EpisodicDataset
+from torchrl_gofar.data.dataset import DatasetCorruptedError, DatasetError, EpisodicDataset
 from torchrl_gofar.data.experts import RandomPolicy, scripted_expert
 
 __all__ = ["collect", "make_policy"]
@@ -85,8 +85,12 @@ def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episode
             )
     env.close()
     tmp = f"{out}.tmp{os.getpid()}"
-    torch.save(records, tmp)
-    os.replace(tmp, out)  # atomic: a shard file is complete or absent
+    try:
+        torch.save(records, tmp)
+        os.replace(tmp, out)  # atomic: a shard file is complete or absent
+    except (OSError, RuntimeError) as err:  # a full disk surfaces as either
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(f"could not write the shard {out} ({err}); is the disk full?") from None
     return shard, sum(int(r["actions"].shape[0]) for r in records)
 
 
@@ -96,9 +100,15 @@ def _check_manifest(work: Path, manifest: dict) -> None:
 
     path = work / "manifest.json"
     if path.exists():
-        found = json.loads(path.read_text())
+        try:
+            found = json.loads(path.read_text())
+        except ValueError:
+            raise DatasetCorruptedError(
+                f"{path} is not valid JSON (an interrupted or damaged collection); remove "
+                f"{work} to start the collection again."
+            ) from None
         if found != manifest:
-            raise ValueError(
+            raise DatasetError(
                 f"{work} holds shards of another collection ({found}); this one is "
                 f"{manifest}. Remove the directory or pass another work_dir."
             )
@@ -148,6 +158,7 @@ def collect(
     overwrite: bool = False,
     progress: bool = True,
     description: str | None = None,
+    backend: str = "local",
 ) -> EpisodicDataset:
     """Collect a dataset of ``task`` episodes with ``policy``.
 
@@ -169,10 +180,16 @@ def collect(
         overwrite: replace an existing dataset at ``path``.
         progress: show a progress bar with transitions/s.
         description: policy description recorded in the metadata.
+        backend: ``"local"`` (a process pool of ``num_workers``) or ``"ray"``
+            (one Ray task per shard on the connected cluster, or a new local
+            Ray; retried if its worker dies; ``num_workers`` is ignored). Both
+            give the same dataset (:mod:`torchrl_gofar.data.ray_collect`).
     """
     from torchrl_gofar.envs import get_task
 
     goal_task = get_task(task)
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}.")
     if (num_episodes is None) == (num_transitions is None):
         raise ValueError("Give exactly one of num_episodes and num_transitions.")
     if num_episodes is None:
@@ -226,7 +243,11 @@ def collect(
             bar.update(n)
             bar.set_postfix(tr_s=f"{done_steps / (time.perf_counter() - start):.0f}")
 
-    if workers == 0 or len(todo) <= 1:
+    if backend == "ray" and todo:
+        from torchrl_gofar.data.ray_collect import collect_shards_on_ray
+
+        collect_shards_on_ray(task, policy, seed, todo, files, _advance)
+    elif workers == 0 or len(todo) <= 1:
         for k, n in todo:
             _advance(_collect_shard(task, policy, seed, k, n, str(files[k]))[1])
     else:
@@ -248,7 +269,14 @@ def collect(
 
     episodes: list[dict[str, Any]] = []
     for k, _ in shards:
-        episodes.extend(torch.load(files[k], weights_only=True))
+        try:
+            episodes.extend(torch.load(files[k], weights_only=True))
+        except Exception as err:  # truncated / damaged: torch raises several kinds
+            raise DatasetCorruptedError(
+                f"the collection shard {files[k]} is unreadable ({type(err).__name__}: "
+                f"{str(err).splitlines()[0] if str(err) else ''}); delete it and run the same "
+                "command again: only the missing shards are collected."
+            ) from None
     metadata = {
         "policy": description or (policy if isinstance(policy, str) else repr(policy)),
         "seeds": {"base": seed, "shard_seed": "seed * 100003 + shard"},
