@@ -107,3 +107,13 @@ def test_methods_without_a_fast_path_train_their_seeds_in_turn(cache, tmp_path):
     )
     assert [f["seed"] for f in finals] == [0, 1] and "stacked_members" not in finals[0]
     assert any("one after the other" in m for m in messages)
+
+
+def test_seeds_trained_in_turn_resume_from_different_updates(cache, tmp_path):
+    """Killed while seed 0 trains (seed 1 not started): resuming trains both to the end."""
+    cfg = {**_config(cache, "gcsl", updates=20), "run_dir": str(tmp_path / "seed0")}
+    train({**cfg, "updates": 10}, log=lambda *_: None)  # seed 0's checkpoint is at 10
+    finals = train_stacked({**cfg, "resume": True}, [0, 1], log=lambda *_: None)
+    assert [f["updates"] for f in finals] == [20, 20]
+    train({**cfg, "run_dir": str(tmp_path / "fresh0")}, log=lambda *_: None)
+    assert _gap(_weights(tmp_path / "seed0"), _weights(tmp_path / "fresh0")) == 0

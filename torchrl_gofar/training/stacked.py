@@ -98,14 +98,6 @@ def train_stacked(
         else:
             active.append(member)
     if active:
-        counts = {m.update_count for m in active}
-        if len(counts) > 1:
-            for m in active:
-                m.close()
-            raise RunError(
-                "stacked members must continue from the same update; their checkpoints are at "
-                f"{sorted(counts)} ({[str(m.run_dir) for m in active]}). Resume them one by one."
-            )
         first = active[0]
         step, why = make_stacked_step(
             [m.algorithm for m in active],
@@ -129,6 +121,14 @@ def train_stacked(
                 m.generator = None
                 finals[members.index(m)] = m.run_started()
             return [finals[i] for i in range(len(members))]
+        counts = {m.update_count for m in active}
+        if len(counts) > 1:  # one after the other (above) may differ; a stacked step may not
+            for m in active:
+                m.close()
+            raise RunError(
+                "stacked members must continue from the same update; their checkpoints are at "
+                f"{sorted(counts)} ({[str(m.run_dir) for m in active]}). Resume them one by one."
+            )
         for m in active:
             m.stacked_with = len(active)
         try:
