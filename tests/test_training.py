@@ -426,3 +426,28 @@ def test_a_full_disk_is_one_clear_error_and_keeps_the_previous_checkpoint(
         trainer.run()
     assert (run / CHECKPOINT).read_bytes() == before  # untouched
     assert not list((run / "checkpoints").glob(".*.tmp"))  # no partial file left
+
+
+@pytest.mark.parametrize("algorithm", available_algorithms())
+def test_every_loss_refuses_an_empty_batch_or_a_missing_reward(cache, tmp_path, algorithm):
+    """Was: NaN losses on an empty batch; ``'NoneType' object has no attribute 'device'``."""
+    trainer = Trainer(
+        tiny(cache, tmp_path / "run", algorithm, fast_path=False), log=lambda *_: None
+    )
+    trainer.start()
+    try:
+        batch = trainer.stepper.sample()
+        loss = trainer.algorithm.loss
+        assert all(torch.isfinite(v).all() for k, v in loss(batch.clone()).items() if "loss" in k)
+        with pytest.raises(ValueError, match="the batch is empty"):
+            loss(batch[:0])
+        reads_reward = ("next", "reward") in [
+            k if isinstance(k, tuple) else (k,) for k in loss.in_keys
+        ]
+        key = ("next", "reward") if reads_reward else ("action",)  # GCSL reads no reward
+        without = batch.clone()
+        del without[key]
+        with pytest.raises(KeyError, match=r"lacks .*" + ", ".join(f"'{k}'" for k in key)):
+            loss(without)
+    finally:
+        trainer.close()

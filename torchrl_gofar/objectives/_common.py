@@ -21,6 +21,41 @@ def flat_key(key: NestedKey) -> NestedKey:
     return key[0] if len(key) == 1 else key
 
 
+def check_batch(tensordict, in_keys, name: str, optional: tuple = ()) -> None:
+    """Refuse a batch a loss cannot use, naming what is wrong.
+
+    An empty batch would give NaN means (silently NaN parameters after the
+    step); an absent key would surface deep inside the loss as ``'NoneType'
+    object has no attribute ...``.
+    """
+    if tensordict.batch_size.numel() == 0:
+        raise ValueError(f"{name}: the batch is empty (batch size {list(tensordict.batch_size)}).")
+    skip = {as_tuple(k) for k in optional}
+    missing = [k for k in in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip]
+    if missing:
+        raise KeyError(
+            f"{name}: the input tensordict lacks {missing}. Rename them with loss.set_keys(...) "
+            "or check the networks' in_keys."
+        )
+
+
+#: listed in TorchRL losses' ``in_keys`` but not needed (the target actor gives the
+#: next action; the priority weight only matters with a prioritised sampler)
+TORCHRL_OPTIONAL_KEYS = (("next", "action"), "priority_weight")
+
+
+def require_batch_keys(loss: LossModule, optional: tuple = TORCHRL_OPTIONAL_KEYS) -> LossModule:
+    """Check every batch given to a TorchRL loss we build (a forward pre-hook)."""
+
+    def hook(module, args, kwargs):
+        td = args[0] if args else next(iter(kwargs.values()), None)
+        if td is not None and hasattr(td, "batch_size"):
+            check_batch(td, module.in_keys, type(module).__name__, optional)
+
+    loss.register_forward_pre_hook(hook, with_kwargs=True)
+    return loss
+
+
 class TD0GammaMixin:
     """``make_value_estimator`` for losses whose estimator only supplies gamma and masks.
 
@@ -80,7 +115,15 @@ class LazyInKeysMixin:
         self._in_keys = values
 
     def _missing_keys(self, tensordict, optional: tuple = ()) -> list[NestedKey]:
-        """The ``in_keys`` absent from ``tensordict`` (minus optional ones)."""
+        """The ``in_keys`` absent from ``tensordict`` (minus optional ones).
+
+        Every loss calls this first, so an empty batch (NaN means) is refused here.
+        """
+        if tensordict.batch_size.numel() == 0:
+            raise ValueError(
+                f"{type(self).__name__}: the batch is empty (batch size "
+                f"{list(tensordict.batch_size)})."
+            )
         skip = {as_tuple(k) for k in (*self._optional_keys, *optional)}
         return [
             k for k in self.in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip

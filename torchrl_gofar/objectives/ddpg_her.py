@@ -19,6 +19,8 @@ from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import default_value_kwargs
 from torchrl.objectives.value import TD0Estimator
 
+from torchrl_gofar.objectives._common import TORCHRL_OPTIONAL_KEYS, check_batch
+
 __all__ = ["ClampedTD0Estimator", "DDPG_HER_RELABEL_RATIO", "HERDDPGLoss", "make_ddpg_her_loss"]
 
 
@@ -135,6 +137,7 @@ class HERDDPGLoss(DDPGLoss):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        check_batch(tensordict, self.in_keys, "HERDDPGLoss", TORCHRL_OPTIONAL_KEYS)
         out = DDPGLoss.forward.__wrapped__(self, tensordict)
         td = tensordict.select(*self.actor_in_keys, strict=False).detach()
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):

@@ -15,6 +15,8 @@ from __future__ import annotations
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from torchrl.objectives import CQLLoss, IQLLoss
 
+from torchrl_gofar.objectives._common import require_batch_keys
+
 __all__ = ["make_cql_loss", "make_iql_loss"]
 
 
@@ -97,7 +99,7 @@ def make_iql_loss(
         **kwargs,
     )
     loss.make_value_estimator(gamma=gamma)
-    return loss
+    return require_batch_keys(loss)
 
 
 def make_cql_loss(
@@ -151,4 +153,4 @@ def make_cql_loss(
     _check_probabilistic(actor, "make_cql_loss")
     loss = CQLLoss(actor, qvalue, **kwargs)
     loss.make_value_estimator(gamma=gamma)
-    return loss
+    return require_batch_keys(loss)
