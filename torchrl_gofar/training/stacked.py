@@ -57,6 +57,7 @@ def train_stacked(
     seeds: list[int] | None = None,
     *,
     log: Callable = print,
+    on_evaluation: Callable[[Trainer, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Train one run per seed, stacked in this process; returns each run's ``final.json``.
 
@@ -64,6 +65,8 @@ def train_stacked(
         config: as for :func:`~torchrl_gofar.training.train`; its ``seeds``
             key (or the ``seeds`` argument) lists the members.
         seeds: overrides ``config["seeds"]``.
+        on_evaluation: given to every member's :class:`Trainer` (called once per member
+            and evaluation).
 
     Methods without a fast path (or ``fast_path=false``) train their members
     one after the other instead, with a log line that says so.
@@ -80,11 +83,11 @@ def train_stacked(
     if len(seeds) == 1 or cfg["fast_path"] is False:
         if len(seeds) > 1:
             log("fast_path=false: training the seeds one after the other")
-        return [Trainer(c, log=log).run() for c in member_cfgs]
+        return [Trainer(c, log=log, on_evaluation=on_evaluation).run() for c in member_cfgs]
 
     members: list[Trainer] = []
     for c in member_cfgs:
-        member = Trainer(c, log=log, build_stepper=False)
+        member = Trainer(c, log=log, build_stepper=False, on_evaluation=on_evaluation)
         # this member's stream starts where a separate run's would: right after its build
         member.generator = torch.Generator(device=member.device)
         member.generator.set_state(torch.get_rng_state())

@@ -147,6 +147,7 @@ class Trainer:
         *,
         log: Callable = print,
         build_stepper: bool = True,
+        on_evaluation: Callable[[Trainer, dict[str, Any]], None] | None = None,
     ) -> None:
         self.cfg = resolve_config(config)
         if self.cfg["seeds"] is not None:
@@ -160,6 +161,10 @@ class Trainer:
         #: how many runs share this process's update (train_stacked), for final.json
         self.stacked_with = 1
         self.log = log
+        #: called as ``on_evaluation(trainer, row)`` after each evaluation during training
+        #: (``row``: the ``eval.csv`` row), once that update's checkpoint, if due, is written;
+        #: e.g. to report to a hyper-parameter search (torchrl_gofar.training.ray_tune)
+        self.on_evaluation = on_evaluation
         cfg = self.cfg
         self.run_dir = Path(cfg["run_dir"])
         _check_logger_backend(cfg["log"]["backend"])
@@ -535,6 +540,8 @@ class Trainer:
             self._bar.set_postfix(success=f"{self._last_eval['success_rate']:.2f}")
         if k % ckpt_every == 0 and k < cfg["updates"]:
             self.save_checkpoint()
+        if self.on_evaluation is not None and k % e["every"] == 0 and k < cfg["updates"]:
+            self.on_evaluation(self, self._last_eval)
 
     def _check_losses(self, values: Mapping[str, float]) -> None:
         bad = {k: v for k, v in values.items() if "loss" in k and not math.isfinite(v)}
@@ -648,7 +655,12 @@ def _short(values: Mapping[str, float]) -> str:
     return f"{sum(losses):.3g}" if losses else ""
 
 
-def train(config: Mapping[str, Any] | None = None, *, log: Callable = print) -> dict[str, Any]:
+def train(
+    config: Mapping[str, Any] | None = None,
+    *,
+    log: Callable = print,
+    on_evaluation: Callable[[Trainer, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Train one run (see :mod:`torchrl_gofar.training.trainer`); returns ``final.json``'s content.
 
     Args:
@@ -656,5 +668,7 @@ def train(config: Mapping[str, Any] | None = None, *, log: Callable = print) -> 
             (nested mapping); e.g. ``{"algorithm": {"name": "wgcsl"},
             "task": {"name": "FetchPush"}, "dataset": {"path": "datasets/FetchPush-mix-1M"}}``.
         log: where progress messages go.
+        on_evaluation: called after each evaluation during training (see
+            :attr:`Trainer.on_evaluation`); the final one is the returned ``final.json``.
     """
-    return Trainer(config, log=log).run()
+    return Trainer(config, log=log, on_evaluation=on_evaluation).run()
