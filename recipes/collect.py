@@ -9,7 +9,8 @@ The paper's recipes (appendix G.3):
     python recipes/collect.py --task FetchPush --transitions 1000000 \\
         --mixture expert=0.1 random=0.9 --out datasets/FetchPush-mix-1M
 
-The same command reproduces the same dataset checksum (whatever --workers);
+The same command reproduces the same dataset checksum (whatever --workers,
+and with ``--backend ray``: shards as Ray tasks on a cluster, ``--address``);
 an interrupted run resumes from its finished shards (``<out>.shards``).
 """
 
@@ -60,7 +61,21 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
     parser.add_argument("--shard-episodes", type=int, default=50)
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--overwrite", action="store_true")
+    parser.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local: --workers processes; ray: one Ray task per shard (docs/distributed.md)",
+    )
+    parser.add_argument("--address", default=None, help="Ray cluster: auto, ray://HOST:10001, ...")
     args = parser.parse_args(argv)
+    if args.backend == "ray":
+        from torchrl_gofar._ray import RayNotInstalledError, init_ray
+
+        try:
+            init_ray(args.address)
+        except RayNotInstalledError as err:
+            sys.exit(f"error: {err}")
     task = get_task(args.task)  # clear error listing the tasks
     policy = args.policy
     if policy not in ("random", "expert"):
@@ -85,6 +100,7 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
         num_workers=args.workers,
         shard_episodes=args.shard_episodes,
         overwrite=args.overwrite,
+        backend=args.backend,
         policies={"policy": policy, **({"expert": policy} if not isinstance(policy, str) else {})},
     )
     ds = EpisodicDataset.load(args.out, task=task.name)

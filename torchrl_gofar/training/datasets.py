@@ -51,6 +51,7 @@ def collect_composition(
     overwrite: bool = False,
     progress: bool = True,
     policies: Mapping[str, object] | None = None,
+    backend: str = "local",
 ) -> EpisodicDataset:
     """Collect ``num_episodes`` episodes made of ``mixture`` (``{"expert": 0.1, "random": 0.9}``).
 
@@ -59,6 +60,7 @@ def collect_composition(
     ``path``; the parts are mixed by whole episodes (sources unlabelled) and
     saved atomically at ``path``. ``policies`` maps a part name to a policy
     other than its name (e.g. a trained expert checkpoint for ``"expert"``).
+    ``backend`` is :func:`~torchrl_gofar.data.collect`'s (``"local"`` or ``"ray"``).
     """
     task_obj = get_task(task)
     path = Path(path)
@@ -72,7 +74,9 @@ def collect_composition(
             "collect its expert part with a trained policy (recipes/train_her_expert.py, "
             "recipes/collect.py --policy CKPT) and pass dataset.path."
         )
-    common = dict(num_workers=num_workers, shard_episodes=shard_episodes, progress=progress)
+    common = dict(
+        num_workers=num_workers, shard_episodes=shard_episodes, progress=progress, backend=backend
+    )
     if len(mixture) == 1:
         (name,) = mixture
         return collect(
