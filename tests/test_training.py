@@ -376,6 +376,10 @@ def test_a_run_killed_before_its_first_checkpoint_does_not_repeat_its_evaluation
         ({"algorithm": {"name": "am", "num_random_actions": 0}}, "num_random_actions"),
         ({"algorithm": {"name": "ddpg", "action_l2": -0.1}}, "action_l2"),
         ({"device": "gpu"}, "device must be a torch device"),
+        ({"algorithm": {"name": "gofar", "gamma": "abc"}}, "gofar.gamma must lie in"),
+        ({"algorithm": {"name": "wgcsl", "tau": "x"}}, "wgcsl.tau must lie in"),
+        ({"algorithm": {"name": "gofar", "target_update_every": 0.5}}, "target_update_every"),
+        ({"dataset": {"verify": "maybe"}}, "dataset.verify must be true or false"),
         ({"device": "cuda"} if not torch.cuda.is_available() else {"device": "bogus"}, "device"),
     ],
 )

@@ -643,8 +643,8 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     for key, value in spec.per_task.get(task, {}).items():
         if given.get(key) is None:  # the task default applies unless set explicitly
             out[key] = value
-    if not 0.0 < float(out["gamma"]) < 1.0:
-        raise ValueError(f"{name}.gamma must lie in (0, 1), got {out['gamma']}.")
+    if not (_number(out["gamma"]) and 0.0 < out["gamma"] < 1.0):
+        raise ValueError(f"{name}.gamma must lie in (0, 1), got {out['gamma']!r}.")
     for key, value in out.items():
         if key.startswith("lr_") and not (_number(value) and 0 < value < math.inf):
             raise ValueError(f"{name}.{key} must be a positive finite number, got {value!r}.")
@@ -685,12 +685,14 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     for key in ("delay_value", "goal_chaining", "probabilistic", "discriminator_normalized"):
         if key in out and not isinstance(out[key], bool):
             raise ValueError(f"{name}.{key} must be true or false, got {out[key]!r}.")
-    if out.get("relabel_ratio") is not None and not 0.0 <= float(out["relabel_ratio"]) <= 1.0:
-        raise ValueError(f"{name}.relabel_ratio must lie in [0, 1], got {out['relabel_ratio']}.")
-    if "tau" in out and not 0.0 < float(out["tau"]) <= 1.0:
-        raise ValueError(f"{name}.tau must lie in (0, 1], got {out['tau']}.")
-    if "target_update_every" in out and int(out["target_update_every"]) < 1:
-        raise ValueError(f"{name}.target_update_every must be >= 1.")
+    ratio = out.get("relabel_ratio")
+    if ratio is not None and not (_number(ratio) and 0.0 <= ratio <= 1.0):
+        raise ValueError(f"{name}.relabel_ratio must lie in [0, 1], got {ratio!r}.")
+    if "tau" in out and not (_number(out["tau"]) and 0.0 < out["tau"] <= 1.0):
+        raise ValueError(f"{name}.tau must lie in (0, 1], got {out['tau']!r}.")
+    every = out.get("target_update_every")
+    if "target_update_every" in out and not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"{name}.target_update_every must be an integer >= 1, got {every!r}.")
     choices = {
         "init": ("xavier", "default"),
         "actor_action_reduction": ("sum", "mean"),

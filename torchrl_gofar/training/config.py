@@ -208,9 +208,11 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     cfg["task"] = {"name": get_task(task_name).name, "composition": composition}
     if cfg["run_dir"] is None:
         cfg["run_dir"] = f"runs/{task_name}/{name}/seed{cfg['seed']}"
-    for key in ("resume", "progress", "compile"):
-        if not isinstance(cfg[key], bool):
-            raise ConfigError(f"{key} must be true or false, got {cfg[key]!r}.")
+    for section, key in (("", "resume"), ("", "progress"), ("", "compile"), ("dataset", "verify")):
+        where = cfg[section] if section else cfg
+        if not isinstance(where[key], bool):
+            name = f"{section}.{key}" if section else key
+            raise ConfigError(f"{name} must be true or false, got {where[key]!r}.")
     return cfg
 
 
