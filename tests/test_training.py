@@ -308,6 +308,23 @@ def test_resume_refuses_a_checkpoint_that_would_run_code(cache, tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.parametrize("damage", ["truncated", "random bytes", "not a checkpoint"])
+def test_resume_from_a_damaged_checkpoint_is_one_clear_error(cache, tmp_path, damage):
+    run = tmp_path / "run"
+    cfg = tiny(cache, run, updates=3)
+    train(cfg, log=lambda *_: None)
+    ckpt = run / CHECKPOINT
+    if damage == "truncated":
+        ckpt.write_bytes(ckpt.read_bytes()[:300])
+    elif damage == "random bytes":
+        ckpt.write_bytes(torch.randint(0, 256, (5000,), dtype=torch.uint8).numpy().tobytes())
+    else:
+        torch.save({"update": 3}, ckpt)  # valid tensors-only file, wrong content
+    message = "not a checkpoint of this run" if damage == "not a checkpoint" else "not a readable"
+    with pytest.raises(RunError, match=message):
+        Trainer({**cfg, "updates": 4, "resume": True}, log=lambda *_: None).run()
+
+
 def test_nan_in_the_dataset_is_refused_before_training(cache, tmp_path):
     source = EpisodicDataset.load(cache / "FetchReach-random-500-seed0")
     data = source.data.clone()

@@ -25,6 +25,7 @@ import os
 import pickle
 import platform
 import random
+import re
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -309,21 +310,35 @@ class Trainer:
         path = self.run_dir / CHECKPOINT
         if not path.exists():
             return False
+        damaged = (
+            f"{path} is not a readable checkpoint (truncated or damaged: {{}}); restore it, or "
+            "delete it to train this run from the start."
+        )
         try:
             # weights_only: a checkpoint is data; a crafted pickle must not run code here
             state = torch.load(path, map_location=self.device, weights_only=True)
         except pickle.UnpicklingError as err:
+            if not re.search(r"GLOBAL|Unsupported class|__reduce", str(err)):  # not a code object
+                raise RunError(damaged.format(_first_line(err))) from None
             raise RunError(
                 f"{path} holds objects other than tensors and plain Python data, so it was "
                 "refused (loading it could run arbitrary code). Checkpoints written by this "
                 "version never do; one written by an older version cannot be resumed."
             ) from err
-        self.algorithm.load_training_state(state["algorithm"])
-        _set_rng_state(state["rng"])
-        if self.generator is not None:
-            self.generator.set_state(state["rng"]["torch"])
-        self.update_count = int(state["update"])
-        self.wall_time = float(state["wall_time_s"])
+        except (RuntimeError, EOFError, OSError, ValueError) as err:
+            raise RunError(damaged.format(_first_line(err))) from None
+        try:
+            self.algorithm.load_training_state(state["algorithm"])
+            _set_rng_state(state["rng"])
+            if self.generator is not None:
+                self.generator.set_state(state["rng"]["torch"])
+            self.update_count = int(state["update"])
+            self.wall_time = float(state["wall_time_s"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise RunError(
+                f"{path} is not a checkpoint of this run ({type(err).__name__}: "
+                f"{_first_line(err)}); was the config changed? Delete it to start over."
+            ) from None
         self._logger_state = state.get("logger")
         self._truncate_eval_csv(int(state["eval_rows"]))
         self._truncate_logger_csvs(self.update_count)
@@ -604,6 +619,10 @@ class Trainer:
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         self._unlock()
         return final
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
 
 
 def _check_finite(dataset) -> None:
