@@ -13,6 +13,17 @@ are Hydra overrides passed to every run. ``--jobs`` processes run at once
 (default: one per CPU core, each with ``cores / jobs`` torch threads). Each
 run's output goes to ``<run_dir>/stdout.log``. Runs are ordered seed-major so
 that an early stop leaves whole seeds. Then: ``python recipes/report.py <root>``.
+
+``--backend ray`` runs the same runs as Ray Tune trials, on one machine or a
+cluster (``--address auto``), with ``--storage`` (default ``--root``) holding
+the run directories in the same layout, and adds hyper-parameter search:
+
+    python recipes/sweep.py --backend ray --algorithms gofar --seeds 0 \\
+        --search algorithm.lr_actor=loguniform:1e-4,1e-3 --search batch_size=grid:256,512 \\
+        --samples 8 --asha -- updates=20000 eval.every=2000
+
+Running the same command again continues the experiment (finished trials are
+skipped); see docs/distributed.md.
 """
 
 from __future__ import annotations
@@ -116,6 +127,96 @@ def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
     return run_dir, rc, time.perf_counter() - start
 
 
+RAY_ONLY = ("search", "samples", "asha", "searcher", "address", "storage")
+
+
+def base_configs(args, datasets: dict[str, str], threads: int) -> dict[tuple[str, str], dict]:
+    """The Hydra recipe's config of every (task, algorithm), with the sweep's overrides."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    common = [f"num_threads={threads}", "progress=false", *args.overrides]
+    if args.gpus_per_trial > 0 and not any(o.startswith("device=") for o in args.overrides):
+        common.append("device=cuda")
+    bases = {}
+    with initialize_config_dir(str(TRAIN.with_name("configs")), version_base="1.3"):
+        for task, algo in itertools.product(args.tasks, args.algorithms):
+            over = [f"algorithm={algo}", f"task={task}", *common]
+            if task in datasets:
+                over.append(f"dataset.path={datasets[task]}")
+            cfg = compose("config", over)
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+            cfg.pop("hydra", None)
+            bases[(task, algo)] = cfg
+    return bases
+
+
+def main_ray(args, datasets: dict[str, str]) -> int:
+    from torchrl_gofar._ray import RayNotInstalledError, require_ray
+
+    try:
+        require_ray(tune=True)
+    except RayNotInstalledError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from torchrl_gofar.data import DatasetError
+    from torchrl_gofar.training import ConfigError
+    from torchrl_gofar.training.ray_tune import parse_search_space, tune_sweep
+
+    storage = args.storage or args.root
+    threads = args.threads or max(1, int(args.cpus_per_trial))
+    try:
+        search = parse_search_space(args.search)
+        bases = base_configs(args, datasets, threads)
+        if args.dry_run:
+            print(f"{len(bases)} configs x {len(args.seeds)} seeds; search: {args.search or '-'}")
+            return 0
+        result = tune_sweep(
+            bases,
+            args.seeds,
+            storage=storage,
+            name=args.name,
+            search=search,
+            search_specs=args.search,
+            num_samples=args.samples,
+            searcher=args.searcher,
+            asha=args.asha,
+            grace_updates=args.grace_updates,
+            reduction_factor=args.reduction_factor,
+            metric=args.metric,
+            stack=stack_size(args),
+            cpus_per_trial=args.cpus_per_trial,
+            gpus_per_trial=args.gpus_per_trial,
+            max_failures=args.max_failures,
+            max_concurrent=args.max_concurrent,
+            random_seed=args.search_seed,
+            address=args.address,
+        )
+    except (ValueError, ConfigError, DatasetError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)  # a bad request: one line, no traceback
+        return 2
+    except Exception as err:  # Hydra's override errors are its own classes
+        if type(err).__module__.startswith(("hydra", "omegaconf")):
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        raise
+    print(result.markdown, end="")
+    print(
+        f"trials: {result.experiment}/trials.csv; best configs: {result.experiment}/best_configs.md"
+    )
+    if result.errors:
+        print("failed trials (see their stdout.log and Ray's error.txt):")
+        for trial, error in result.errors:
+            print(f"  {trial}: {error}")
+        return 1
+    if result.unfinished:
+        print(f"interrupted: {result.unfinished} trials unfinished; the same command continues")
+        return 1
+    if not args.search and args.samples == 1:
+        print(f"done; tables and plots: python recipes/report.py {storage}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     overrides: list[str] = []
@@ -137,6 +238,40 @@ def main(argv: list[str] | None = None) -> int:
         "or with precision=bf16, else 1",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    ray = parser.add_argument_group("Ray backend (docs/distributed.md)")
+    ray.add_argument("--backend", choices=["local", "ray"], default="local")
+    ray.add_argument("--address", default=None, help="Ray cluster: auto, ray://HOST:10001, ...")
+    ray.add_argument(
+        "--storage",
+        default=None,
+        help="run directories and Tune state: a path every node sees, or a URI (default --root)",
+    )
+    ray.add_argument("--name", default="sweep", help="Tune experiment name (under storage/tune)")
+    ray.add_argument("--cpus-per-trial", type=float, default=1.0)
+    ray.add_argument("--gpus-per-trial", type=float, default=0.0)
+    ray.add_argument("--max-failures", type=int, default=3, help="retries of a failed trial")
+    ray.add_argument("--max-concurrent", type=int, default=None)
+    ray.add_argument(
+        "--search",
+        action="append",
+        default=[],
+        metavar="KEY=KIND:VALUES",
+        help="search a config key: grid:a,b  choice:a,b  uniform:lo,hi  loguniform:lo,hi  "
+        "randint:lo,hi",
+    )
+    ray.add_argument("--samples", type=int, default=1, help="samples of the search space")
+    ray.add_argument("--searcher", choices=["random", "optuna"], default="random")
+    ray.add_argument("--search-seed", type=int, default=0)
+    ray.add_argument("--asha", action="store_true", help="stop the worst trials early (ASHA)")
+    ray.add_argument("--grace-updates", type=int, default=None, help="ASHA's first rung")
+    ray.add_argument("--reduction-factor", type=int, default=2)
+    ray.add_argument(
+        "--metric",
+        default="success_score",
+        choices=["success_score", "success_rate", "final_distance", "discounted_return"],
+        help="what ASHA and the table rank by; success_score: success rate, ties broken by "
+        "final distance",
+    )
     args = parser.parse_args(argv)
     args.overrides = overrides
     if args.jobs < 1:
@@ -148,13 +283,22 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(
                 f"{o!r} is set by the sweep; use --algorithms / --tasks / --seeds / --root"
             )
+    if args.stack != "auto" and not str(args.stack).isdigit():
+        parser.error(f"--stack takes a number or auto, got {args.stack!r}")
+    if args.backend == "ray":
+        if args.samples < 1 or args.max_failures < 0:
+            parser.error("--samples must be >= 1 and --max-failures >= 0")
+        return main_ray(
+            args, {t: str(Path(p).resolve()) for t, p in parse_datasets(args.dataset).items()}
+        )
+    given = [f"--{k}" for k in RAY_ONLY if getattr(args, k) not in (None, [], False, 1, "random")]
+    if given:
+        parser.error(f"{', '.join(given)} need --backend ray")
     runs = plan(args, parse_datasets(args.dataset))
     if args.dry_run:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    if args.stack != "auto" and not str(args.stack).isdigit():
-        parser.error(f"--stack takes a number or auto, got {args.stack!r}")
     todo = [(d, c) for d, c in runs if not all(finished(m, overrides) for m in d)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
     failed = []
