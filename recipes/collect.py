@@ -76,7 +76,18 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
             init_ray(args.address)
         except RayNotInstalledError as err:
             sys.exit(f"error: {err}")
-    task = get_task(args.task)  # clear error listing the tasks
+    for flag, value, low in (
+        ("--transitions", args.transitions, 1),
+        ("--episodes", args.episodes, 1),
+        ("--shard-episodes", args.shard_episodes, 1),
+        ("--workers", args.workers, 0),
+    ):
+        if value is not None and value < low:
+            parser.error(f"{flag} must be >= {low}, got {value}")
+    try:
+        task = get_task(args.task)
+    except ValueError as err:  # lists the registered tasks
+        parser.error(str(err))
     policy = args.policy
     if policy not in ("random", "expert"):
         if not Path(policy).is_file():

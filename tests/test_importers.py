@@ -374,6 +374,12 @@ def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp
         del f["episode_0/observations"]
         f["episode_0/observations"] = h5py.ExternalLink(str(secret), "/x")
     cases["link"] = "links to another file"
+    # 2b. the actions as an external link (was: h5py's KeyError from a type check)
+    _write_minari(tmp_path / "link_actions", [3])
+    with h5py.File(tmp_path / "link_actions" / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/actions"]
+        f["episode_0/actions"] = h5py.ExternalLink(str(secret), "/x")
+    cases["link_actions"] = "actions is an external link"
     # 3. a tiny file declaring a huge (compressed, never written) array
     _write_minari(tmp_path / "huge", [3])
     with h5py.File(tmp_path / "huge" / "data" / "main_data.hdf5", "a") as f:

@@ -461,6 +461,16 @@ def load_minari(
                 if isinstance(parent.get(key, getlink=True), h5py.ExternalLink):
                     raise DatasetError(f"{h5_path}:{name} links to another file; refused.")
             group = f[name]
+            # any member resolved below (even by a type check) must not open another file
+            members = [(group, k) for k in group]
+            if isinstance(group.get("observations"), h5py.Group):
+                members += [(group["observations"], k) for k in group["observations"]]
+            for parent, key in members:
+                if isinstance(parent.get(key, getlink=True), h5py.ExternalLink):
+                    raise DatasetError(
+                        f"{h5_path}:{parent.name}/{key} is an external link to another file; "
+                        "refused."
+                    )
             obs = group.get("observations")
             if not isinstance(obs, h5py.Group) or not all(
                 k in obs for k in ("observation", "achieved_goal", "desired_goal")
