@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import _compat_pickle
 import collections
+import contextlib
 import hashlib
 import importlib
 import io
@@ -141,6 +142,15 @@ class RestrictedUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError("forbidden persistent id in the pickle.")
 
 
+@contextlib.contextmanager
+def _naming(path: Path):
+    """Put the source file's name in front of a dataset error raised while importing it."""
+    try:
+        yield
+    except DatasetError as err:
+        raise type(err)(f"{path}: {str(err).removeprefix('the dataset: ')}") from None
+
+
 def _check_pickle_lengths(path: Path, data: bytes) -> None:
     """Refuse a pickle whose opcodes declare more bytes than the file holds.
 
@@ -199,6 +209,8 @@ def _check_npz_sizes(path: Path) -> None:
                         f"{dtype}), more than the file holds; refused (a corrupt or crafted file)."
                     )
                 budget -= nbytes
+    except DatasetError:
+        raise
     except (zipfile.BadZipFile, ValueError, EOFError) as err:
         raise DatasetError(f"{path} is not a valid .npz file: {err}") from None
 
@@ -277,15 +289,16 @@ def load_gofar_pickle(
         },
     }
     meta.update(metadata or {})
-    return EpisodicDataset.from_episodes(
-        arrays["o"],
-        arrays["ag"],
-        arrays["g"],
-        arrays["u"],
-        task=task,
-        metadata=meta,
-        allow_nonfinite=allow_nonfinite,
-    )
+    with _naming(path):
+        return EpisodicDataset.from_episodes(
+            arrays["o"],
+            arrays["ag"],
+            arrays["g"],
+            arrays["u"],
+            task=task,
+            metadata=meta,
+            allow_nonfinite=allow_nonfinite,
+        )
 
 
 def save_gofar_pickle(
@@ -543,9 +556,10 @@ def load_minari(
         },
     }
     meta.update(metadata or {})
-    return EpisodicDataset.from_episode_list(
-        episodes, task=task, metadata=meta, allow_nonfinite=allow_nonfinite
-    )
+    with _naming(h5_path):
+        return EpisodicDataset.from_episode_list(
+            episodes, task=task, metadata=meta, allow_nonfinite=allow_nonfinite
+        )
 
 
 # --------------------------------------------------------------------------- OGBench
@@ -671,15 +685,16 @@ def load_ogbench_npz(
         },
     }
     meta.update(metadata or {})
-    return EpisodicDataset.from_transitions(
-        observation=o,
-        next_observation=o2,
-        achieved_goal=ag,
-        next_achieved_goal=ag2,
-        desired_goal=dg,
-        action=u,
-        episode_length=lengths,
-        task=task,
-        metadata=meta,
-        allow_nonfinite=allow_nonfinite,
-    )
+    with _naming(path):
+        return EpisodicDataset.from_transitions(
+            observation=o,
+            next_observation=o2,
+            achieved_goal=ag,
+            next_achieved_goal=ag2,
+            desired_goal=dg,
+            action=u,
+            episode_length=lengths,
+            task=task,
+            metadata=meta,
+            allow_nonfinite=allow_nonfinite,
+        )
