@@ -276,6 +276,17 @@ def main(argv: list[str] | None = None) -> int:
     args.overrides = overrides
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
+    from torchrl_gofar.envs import available_tasks
+    from torchrl_gofar.training import available_algorithms
+
+    # before any run starts (or a dry run prints commands that would all fail)
+    for flag, given, known in (
+        ("--algorithms", args.algorithms, available_algorithms()),
+        ("--tasks", args.tasks, available_tasks()),
+    ):
+        unknown = [x for x in given if x not in known]
+        if unknown:
+            parser.error(f"{flag}: unknown {unknown}; choose from {', '.join(known)}")
     for o in overrides:
         if "=" not in o:
             parser.error(f"overrides after -- must be key=value, got {o!r}")
