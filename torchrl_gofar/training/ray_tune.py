@@ -42,6 +42,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from contextlib import contextmanager
@@ -330,6 +331,22 @@ def trial_run_dirs(
     return [Path(root, *parts, f"seed{s}") for s in params["seeds"]]
 
 
+def _untracked_semaphores() -> None:
+    """Semaphores as plain Linux Python makes them: unlinked at once, no tracker process.
+
+    torchrl makes "spawn" the default start method, so each semaphore of the replay
+    buffer (and tqdm) is named and tracked by a resource-tracker child process. Ray ends
+    a worker's children before Python's exit handlers release the semaphores, and the
+    relaunched tracker then prints a KeyError traceback per semaphore into the sweep's
+    output. Nothing in a trial starts processes from the default context (collection uses
+    an explicit spawn context), so this changes nothing else.
+    """
+    import multiprocessing as mp
+
+    if sys.platform.startswith("linux") and mp.get_start_method(allow_none=True) != "fork":
+        mp.set_start_method("fork", force=True)
+
+
 def run_trial(params: dict[str, Any], *, bases: Mapping[str, dict], options: Mapping) -> None:
     """The Tune function of a trial (see the module docstring): restore, train, report."""
     from ray import tune
@@ -338,6 +355,7 @@ def run_trial(params: dict[str, Any], *, bases: Mapping[str, dict], options: Map
     from torchrl_gofar.training.trainer import train
 
     started = time.time()
+    _untracked_semaphores()
     ctx = tune.get_context()
     cfg = copy.deepcopy(bases[f"{params['task']}/{params['algorithm']}"])
     search = {k: v for k, v in params.items() if k not in _TRIAL_KEYS}
@@ -742,6 +760,9 @@ def tune_sweep(
             ),
         )
         _write_text(_join(experiment, _MANIFEST), json.dumps(manifest, indent=2) + "\n")
+    # CheckpointConfig(num_to_keep=1) snapshots the experiment state at every checkpoint
+    # (so that it never names a deleted checkpoint); it takes ~10 ms, but Tune warns about it
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     results = tuner.fit()
 
     search_keys = list(search)
