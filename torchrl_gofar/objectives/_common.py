@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
@@ -19,6 +20,29 @@ def join_key(prefix: NestedKey, key: NestedKey) -> tuple[str, ...]:
 def flat_key(key: NestedKey) -> NestedKey:
     key = as_tuple(key)
     return key[0] if len(key) == 1 else key
+
+
+def clamp_target(target: torch.Tensor, target_bounds, gamma) -> torch.Tensor:
+    """Clamp TD targets to ``target_bounds``: ``"auto"`` is ``[-1/(1-gamma), 0]``, the
+    range of discounted returns of {-1, 0} rewards; ``(low, high)`` (either may be None);
+    ``None`` leaves them. ``gamma`` stays a tensor: no host sync, no graph break."""
+    if target_bounds is None:
+        return target
+    if target_bounds == "auto":
+        gamma = torch.as_tensor(gamma, dtype=target.dtype, device=target.device)
+        low = -1.0 / (1.0 - gamma)
+        return torch.minimum(torch.maximum(target, low), torch.zeros_like(low))
+    low, high = target_bounds
+    if low is None and high is None:
+        return target
+    return target.clamp(low, high)
+
+
+def _check_reduction(reduction: str | None) -> str:
+    reduction = "mean" if reduction is None else reduction
+    if reduction not in ("none", "mean", "sum"):
+        raise ValueError(f"reduction must be 'none', 'mean' or 'sum', got {reduction!r}.")
+    return reduction
 
 
 def check_batch(tensordict, in_keys, name: str, optional: tuple = ()) -> None:

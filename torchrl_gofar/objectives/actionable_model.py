@@ -32,7 +32,9 @@ from torchrl_gofar.data.relabel import STRATEGIES
 from torchrl_gofar.objectives._common import (
     LazyInKeysMixin,
     TD0GammaMixin,
+    _check_reduction,
     as_tuple,
+    clamp_target,
     flat_key,
     join_key,
 )
@@ -112,6 +114,9 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         loss_function (str): ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``
             for the TD term.
         generator (torch.Generator, optional): for the random actions.
+        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or ``"none"``
+            (per-transition ``[*B]`` losses) over the batch; the TorchRL loss mask
+            (``("collector", "mask")``) drops masked transitions from every loss.
 
     The random actions can also be given in the input under
     ``tensor_keys.random_action`` (shape ``[*B, N, action_dim]``); they are
@@ -235,9 +240,11 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         action_high: float | Tensor = 1.0,
         loss_function: str = "l2",
         generator: torch.Generator | None = None,
+        reduction: str | None = None,
     ) -> None:
         self._in_keys = None
         super().__init__()
+        self.reduction = _check_reduction(reduction)
         if int(num_random_actions) < 1:
             raise ValueError(f"num_random_actions must be >= 1, got {num_random_actions}.")
         if chain_target not in _CHAIN_TARGETS:
@@ -333,10 +340,7 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         return self.target_bounds
 
     def _clamp(self, target: Tensor) -> Tensor:
-        bounds = self.bounds()
-        if bounds is None or (bounds[0] is None and bounds[1] is None):
-            return target
-        return target.clamp(bounds[0], bounds[1])
+        return clamp_target(target, self.target_bounds, self.value_estimator.gamma)
 
     # -- pieces -----------------------------------------------------------------------
     def _q(self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
@@ -404,14 +408,15 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             if data_q is None:
                 data_q = self._q(tensordict, action, self.qvalue_network_params)
             per_state = per_state - data_q.reshape(per_state.shape)
-        return per_state.mean(), {"random_q_mean": q_rand.detach().mean()}
+        return self._reduce_loss(per_state, tensordict), {"random_q_mean": q_rand.detach().mean()}
 
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, dict]:
         """``(loss_qvalue, loss_conservative, metadata)``; the TD error goes to ``priority``."""
         action = tensordict.get(self.tensor_keys.action)
         pred = self._q(tensordict, action, self.qvalue_network_params)
         target = self.target_value(tensordict)
-        loss = distance_loss(pred, target, loss_function=self.loss_function).mean()
+        per_sample = distance_loss(pred, target, loss_function=self.loss_function)
+        loss = self._reduce_loss(per_sample.reshape(tensordict.batch_size), tensordict)
         conservative, meta = self.conservative_term(tensordict, pred)
         chain = self.chain_mask(tensordict)
         td_error = (pred - target).detach().abs()
@@ -433,7 +438,7 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         """DDPG's ``-E[Q(s, pi(s, g), g)]``, the critic's parameters detached."""
         action = self._pi(tensordict, self.actor_network_params)
         q = self._q(tensordict, action, self.qvalue_network_params.detach())
-        return -q.mean()
+        return self._reduce_loss(-q.reshape(tensordict.batch_size), tensordict)
 
     # -- forward ----------------------------------------------------------------------
     @dispatch

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import unravel_key
 from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import default_value_kwargs
 from torchrl.objectives.value import TD0Estimator
@@ -74,6 +75,10 @@ class HERDDPGLoss(DDPGLoss):
     is DDPGLoss's.
     """
 
+    # complete out_keys, as a class attribute: tensordict turns it into the property that
+    # keeps the source apart from a select_out_keys selection (keyword calls see all)
+    out_keys = [*_DDPG_OUT_KEYS, "loss_action_l2"]
+
     def __init__(
         self,
         actor_network: TensorDictModule,
@@ -96,22 +101,21 @@ class HERDDPGLoss(DDPGLoss):
             delay_value=delay_value,
             reduction=reduction,
         )
-        # complete out_keys: keyword-tensor calls and select_out_keys see the penalty too
-        self._out_keys = [*_DDPG_OUT_KEYS, "loss_action_l2"]
         self.target_clamp = None if target_clamp is None else tuple(target_clamp)
         self.action_l2 = float(action_l2)
         self.max_action = float(max_action)
         self.action_key = actor_network.out_keys[0]
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
 
-    # a property (DDPGLoss has a plain list), which TorchRL's select_out_keys needs
-    @property
-    def out_keys(self) -> list:
-        return self.__dict__.get("_out_keys", [*_DDPG_OUT_KEYS, "loss_action_l2"])
-
-    @out_keys.setter
-    def out_keys(self, values) -> None:
-        self._out_keys = list(values)
+    def _set_in_keys(self) -> None:
+        super()._set_in_keys()
+        # the next action comes from the target actor, never from the batch; a key that is
+        # listed but absent makes tensordict take a TensorDict call for a keyword call
+        # (select_out_keys then filters nothing)
+        # the priority weight is read when present (a prioritised sampler), never required
+        unused = {unravel_key(("next", key)) for key in self.actor_network.out_keys}
+        unused.add(unravel_key(self.tensor_keys.priority_weight))
+        self._in_keys = [k for k in self._in_keys if k not in unused]
 
     def make_value_estimator(self, value_type=None, **hyperparams):
         if value_type is None:

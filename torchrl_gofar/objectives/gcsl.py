@@ -25,7 +25,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.common import LossModule
 
-from torchrl_gofar.objectives._common import LazyInKeysMixin
+from torchrl_gofar.objectives._common import LazyInKeysMixin, _check_reduction
 
 __all__ = ["GCSLLoss"]
 
@@ -66,13 +66,6 @@ def _per_sample_actor_loss(
         pred_key = action_key if action_key in out_keys else out_keys[0]
         pred = loss.actor_network(td).get(pred_key)
         return (pred - action).pow(2).sum(-1)
-
-
-def _check_reduction(reduction: str | None) -> str:
-    reduction = "mean" if reduction is None else reduction
-    if reduction not in ("none", "mean", "sum"):
-        raise ValueError(f"reduction must be 'none', 'mean' or 'sum', got {reduction!r}.")
-    return reduction
 
 
 def _check_keys(loss: LossModule, tensordict: TensorDictBase, name: str) -> None:

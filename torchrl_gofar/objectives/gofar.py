@@ -448,6 +448,11 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 terms = (1 - gamma) * v0 + self.dual_scale * self.divergence.f_star(residual)
                 loss = self._reduce_loss(terms.squeeze(-1), tensordict)
             else:  # a normalised dual: the mask weights the expectation
+                if self.reduction == "none":  # set after construction, which refuses it
+                    raise ValueError(
+                        f"reduction='none' needs a dual that is a mean of per-transition terms; "
+                        f"{type(self.divergence).__name__}'s is not."
+                    )
                 w = None if mask is None else mask.to(residual.dtype)
                 v0_mean = v0.mean() if w is None else (v0 * w).sum() / w.sum().clamp_min(1)
                 loss = (1 - gamma) * v0_mean + self.dual_scale * self.divergence.dual_term(

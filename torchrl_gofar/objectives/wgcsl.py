@@ -28,6 +28,7 @@ from torchrl_gofar.objectives._common import (
     LazyInKeysMixin,
     TD0GammaMixin,
     as_tuple,
+    clamp_target,
     flat_key,
     join_key,
 )
@@ -304,10 +305,7 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         )
         next_q = self._q(next_td, self._act(next_td, actor_params), q_params)
         target = self.value_estimator.value_estimate(tensordict, next_value=next_q)
-        bounds = self.bounds()
-        if bounds is not None:
-            target = target.clamp(*bounds)
-        return target
+        return clamp_target(target, self.target_bounds, self._gamma())
 
     def qvalue_loss(self, tensordict: TensorDictBase, target: Tensor) -> tuple[Tensor, Tensor]:
         """``(loss_qvalue, Q(s, a))``: the TD loss on the data action."""
