@@ -184,7 +184,10 @@ def main_ray(args, datasets: dict[str, str]) -> int:
             grace_updates=args.grace_updates,
             reduction_factor=args.reduction_factor,
             metric=args.metric,
-            stack=stack_size(args),
+            # auto: a trial on a GPU trains all its seeds stacked, as on the local backend
+            stack=len(args.seeds)
+            if args.stack == "auto" and args.gpus_per_trial > 0
+            else stack_size(args),
             cpus_per_trial=args.cpus_per_trial,
             gpus_per_trial=args.gpus_per_trial,
             max_failures=args.max_failures,

@@ -42,10 +42,15 @@ def require_ray(tune: bool = False) -> Any:
 
 def init_ray(address: str | None = None, **kwargs: Any) -> Any:
     """Connect to Ray once: ``address`` (``auto``, ``ray://...``, ``host:port``), else
-    ``$RAY_ADDRESS`` or a new local instance. An already connected process is left as is."""
+    ``$RAY_ADDRESS``, else a new local instance. An already connected process is left as is.
+
+    Without an address this never joins a cluster by itself (``ray.init()`` would try the
+    last one ``ray start`` ran on this machine, and wait long for it if it is gone):
+    ``auto`` asks for that explicitly.
+    """
     ray = require_ray()
     if not ray.is_initialized():
-        ray.init(address=address, **kwargs)
+        ray.init(address=address or os.environ.get("RAY_ADDRESS") or "local", **kwargs)
     return ray
 
 

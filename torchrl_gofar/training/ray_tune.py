@@ -44,7 +44,7 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -236,10 +236,14 @@ def restore_run_dirs(run_dirs: Sequence[Path], checkpoint_dir: Path | None) -> s
 
 
 @contextmanager
-def _staged_checkpoint(run_dirs: Sequence[Path], update: int):
+def _staged_checkpoint(run_dirs: Sequence[Path]):
     """The members' checkpoint files in one directory for Tune to persist (hard links where
     possible: Tune copies them to storage once, before ``tune.report`` returns)."""
     import tempfile
+
+    # the checkpoint's own update (checkpoint.every need not match eval.every)
+    updates = [_checkpoint_update(Path(d) / "checkpoints" / "last.pt") for d in run_dirs]
+    update = min((u for u in updates if u is not None), default=0)
 
     stage = Path(tempfile.mkdtemp(prefix=".tune_checkpoint_", dir=Path(run_dirs[0]).parent))
     try:
@@ -310,7 +314,7 @@ class _Reporter:
             self.report_seconds += time.perf_counter() - t0
             self.reports += 1
             return
-        with _staged_checkpoint(self.run_dirs, metrics["update"]) as stage:
+        with _staged_checkpoint(self.run_dirs) as stage:
             tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(stage)))
         self.registered = stats
         self.report_seconds += time.perf_counter() - t0
@@ -471,7 +475,7 @@ def _absolute_paths(cfg: dict[str, Any]) -> None:
             cfg["dataset"][key] = str(Path(value).expanduser().resolve())
 
 
-def _prepare_datasets(bases: Mapping[str, dict], log) -> None:
+def _prepare_datasets(bases: Mapping[str, dict], log: Callable[[str], None]) -> None:
     """Collect each self-collected dataset into the cache once, before the trials (which
     would otherwise all collect it at once, racing on the same cache entry)."""
     from torchrl_gofar.training.datasets import dataset_cache_path, prepare_dataset
@@ -596,7 +600,7 @@ def tune_sweep(
     random_seed: int = 0,
     address: str | None = None,
     verbose: int = 1,
-    log=print,
+    log: Callable[[str], None] = print,
 ) -> SweepResult:
     """Run (or continue) a sweep / search on Ray Tune; see the module docstring.
 
