@@ -227,21 +227,24 @@ def collect(
     ]
     files = {k: work / f"shard_{k:06d}.pt" for k, _ in shards}
     todo = [(k, n) for k, n in shards if not files[k].exists()]
-    done_steps = 0
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=num_episodes * goal_task.max_steps, unit="tr", desc=f"collect {task}")
-        bar.update((len(shards) - len(todo)) * shard_episodes * goal_task.max_steps)
+        # one rate: transitions per second of this run, averaged (smoothing=0), shards
+        # collected before a resume counted in the total but not in the rate (initial=)
+        bar = tqdm(
+            total=num_episodes * goal_task.max_steps,
+            initial=(len(shards) - len(todo)) * shard_episodes * goal_task.max_steps,
+            unit="tr",
+            desc=f"collect {task}",
+            smoothing=0,
+        )
     start = time.perf_counter()
 
     def _advance(n: int) -> None:
-        nonlocal done_steps
-        done_steps += n
         if bar is not None:
             bar.update(n)
-            bar.set_postfix(tr_s=f"{done_steps / (time.perf_counter() - start):.0f}")
 
     if backend == "ray" and todo:
         from torchrl_gofar.data.ray_collect import collect_shards_on_ray
