@@ -300,6 +300,30 @@ def test_unknown_format_version(saved):
         EpisodicDataset.load(saved)
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("shape", "abc", "a shape of integers"),
+        ("tensors", None, "'tensors' must map"),
+        ("num_episodes", -3, "num_episodes must be an integer"),
+        ("checksum", [], "'checksum' must hold"),
+    ],
+)
+def test_crafted_metadata_with_a_valid_digest_is_one_clear_error(saved, field, value, message):
+    """The digest catches accidents; a crafted file recomputes it (was: raw ValueError /
+    AttributeError)."""
+    meta = _meta(saved)
+    if field == "shape":
+        meta["tensors"][sorted(meta["tensors"])[0]]["shape"] = value
+    else:
+        meta[field] = value
+    meta.pop("metadata_sha256")
+    meta["metadata_sha256"] = dataset_module._metadata_digest(meta)
+    (saved / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetCorruptedError, match=message):
+        EpisodicDataset.load(saved)
+
+
 def test_wrong_task(saved, other_task):
     with pytest.raises(
         DatasetTaskMismatchError,

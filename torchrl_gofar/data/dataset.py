@@ -1439,7 +1439,38 @@ def _read_metadata(path: Path) -> dict:
     missing = [k for k in required if k not in meta]
     if missing:
         raise DatasetCorruptedError(f"{meta_path} lacks the fields {missing}.")
+    _check_metadata_types(meta, meta_path)
     return meta
+
+
+def _check_metadata_types(meta: Mapping[str, Any], meta_path: Path) -> None:
+    """Shapes and types of the fields the loader reads (a file can carry a valid digest
+    of wrong content: the digest guards against accidents, not against a crafted file)."""
+
+    def count(value) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    for key in ("obs_dim", "goal_dim", "action_dim", "num_transitions", "num_episodes"):
+        if not count(meta[key]):
+            raise DatasetCorruptedError(f"{meta_path}: {key} must be an integer >= 0.")
+    tensors = meta["tensors"]
+    if not isinstance(tensors, dict) or not tensors:
+        raise DatasetCorruptedError(f"{meta_path}: 'tensors' must map keys to file entries.")
+    for key, info in tensors.items():
+        ok = isinstance(info, dict) and all(
+            isinstance(info.get(field), str) for field in ("file", "dtype", "sha256")
+        )
+        shape = info.get("shape") if isinstance(info, dict) else None
+        ok = ok and isinstance(shape, list) and all(count(x) for x in shape)
+        if not ok:
+            raise DatasetCorruptedError(
+                f"{meta_path}: the entry of tensor {key!r} must hold file, dtype and sha256 "
+                "strings and a shape of integers >= 0."
+            )
+    if not isinstance(meta["checksum"], dict) or not isinstance(meta["checksum"].get("value"), str):
+        raise DatasetCorruptedError(f"{meta_path}: 'checksum' must hold a 'value' string.")
+    if not isinstance(meta.get("tree_files", {}), dict):
+        raise DatasetCorruptedError(f"{meta_path}: 'tree_files' must map files to digests.")
 
 
 def _check_files(
