@@ -595,7 +595,7 @@ def test_nan_and_inf_are_refused_where_data_enters(task, tmp_path):
 
 
 _FULL_DISK_SCRIPT = r"""
-import errno, os, sys, torch
+import errno, os, shutil, sys, torch
 sys.path.insert(0, {tests!r})
 from toy_tasks import toy_task
 from torchrl_gofar.envs.registry import register_task
@@ -607,35 +607,30 @@ def make(e, seed):
         torch.randn(e, 51, 64, generator=g), torch.randn(e, 51, 3, generator=g),
         torch.randn(e, 50, 3, generator=g), torch.rand(e, 50, 2, generator=g) * 2 - 1, task=task)
 root = {root!r}
-small = make(10, 0)  # ~0.3 MiB
-small.save(os.path.join(root, "ds"))
-mode = sys.argv[1]
-if mode == "fallocate":  # free space misreported: the block reservation must catch it
-    import shutil
-    real = shutil.disk_usage
-    shutil.disk_usage = lambda p: real(p)._replace(free=1 << 50)
-elif mode == "no_fallocate":  # a filesystem without fallocate: ordinary writes instead
-    def refuse(fd, offset, length):
-        raise OSError(errno.EOPNOTSUPP, "not supported")
-    os.posix_fallocate = refuse
-    import shutil
-    real = shutil.disk_usage
-    shutil.disk_usage = lambda p: real(p)._replace(free=1 << 50)
-try:
-    make(200, 1).save(os.path.join(root, "ds"), overwrite=True)  # ~6 MiB onto a 2 MiB disk
-except DatasetWriteError as err:
-    print("REFUSED", err)
-print("LOADS", EpisodicDataset.load(os.path.join(root, "ds")).checksum == small.checksum)
-print("LEFT", sorted(os.listdir(root)))
+small, big = make(10, 0), make(200, 1)  # ~0.3 MiB and ~6 MiB, onto a 2 MiB disk
+real_usage = shutil.disk_usage
+for mode in ("free_space", "fallocate", "no_fallocate"):  # each adds a patch to the last
+    if mode == "fallocate":  # free space misreported: the block reservation must catch it
+        shutil.disk_usage = lambda p: real_usage(p)._replace(free=1 << 50)
+    elif mode == "no_fallocate":  # a filesystem without fallocate: ordinary writes instead
+        def refuse(fd, offset, length):
+            raise OSError(errno.EOPNOTSUPP, "not supported")
+        os.posix_fallocate = refuse
+    small.save(os.path.join(root, "ds"), overwrite=True)
+    try:
+        big.save(os.path.join(root, "ds"), overwrite=True)
+    except DatasetWriteError as err:
+        print(mode, "REFUSED", err)
+    print(mode, "LOADS", EpisodicDataset.load(os.path.join(root, "ds")).checksum == small.checksum)
+    print(mode, "LEFT", sorted(os.listdir(root)))
 """
 
 
-@pytest.mark.parametrize("mode", ["free_space", "fallocate", "no_fallocate"])
-def test_a_full_disk_is_a_clear_error_not_a_signal(tmp_path, mode):
-    """A save onto a full disk (a real 2 MiB tmpfs) raises, keeps the old dataset, cleans up.
-
-    It used to die with SIGBUS (exit 135) from writes through the memory map.
-    """
+def test_a_full_disk_is_a_clear_error_not_a_signal(tmp_path):
+    """A save onto a full disk (a real 2 MiB tmpfs) raises, keeps the old dataset, cleans up:
+    by the free-space check, by the block reservation (free space misreported), and by the
+    ordinary-write fallback of a filesystem without fallocate. It used to die with SIGBUS
+    (exit 135) from writes through the memory map."""
     import subprocess
     import sys
 
@@ -651,12 +646,13 @@ def test_a_full_disk_is_a_clear_error_not_a_signal(tmp_path, mode):
     try:
         script = _FULL_DISK_SCRIPT.format(tests=str(Path(__file__).parent), root=str(disk))
         out = subprocess.run(
-            [sys.executable, "-c", script, mode], capture_output=True, text=True, timeout=120
+            [sys.executable, "-c", script], capture_output=True, text=True, timeout=600
         )
     finally:
-        subprocess.run(["umount", str(disk)], check=False)
+        subprocess.run(["umount", "-l", str(disk)], check=False)
     assert out.returncode == 0, (out.returncode, out.stderr[-2000:])  # 135 = SIGBUS
-    assert "REFUSED [Errno 28] could not save the dataset to" in out.stdout
+    for mode in ("free_space", "fallocate", "no_fallocate"):
+        assert f"{mode} REFUSED [Errno 28] could not save the dataset to" in out.stdout
+        assert f"{mode} LOADS True" in out.stdout  # the previous dataset is intact
+        assert f"{mode} LEFT ['ds']" in out.stdout  # no partial directory left behind
     assert "nothing was changed there" in out.stdout
-    assert "LOADS True" in out.stdout  # the previous dataset is intact
-    assert "LEFT ['ds']" in out.stdout  # no partial directory left behind
