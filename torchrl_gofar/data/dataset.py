@@ -73,14 +73,14 @@ def _clean_leftovers(path: Path) -> None:
     """Remove what an interrupted earlier save of ``path`` left behind.
 
     ``.<name>.partial-<pid>-*``: a half-written dataset, removed once its writer
-    is dead (those of other datasets in the same directory too). ``.<name>.old-*``: the previous dataset, moved aside just before
-    the new one took its place; removed when ``path`` holds a dataset, moved
-    back to ``path`` when the interruption came between the two renames.
+    is dead (those of other datasets in the same directory too: they only hold
+    disk space, and a full disk is the usual way such a save dies).
+    ``.<name>.old-*``: the previous dataset, moved aside just before the new one
+    took its place; removed when ``path`` holds a dataset, moved back to
+    ``path`` when the interruption came between the two renames.
     """
+    own = f".{path.name}{_PARTIAL_MARK}"
     for leftover in path.parent.glob(f".*{_PARTIAL_MARK}*"):
-        # any dataset's half-written directory whose writer is dead: it can only hold
-        # disk space (a full disk is the usual way such a save dies)
-        own = f".{path.name}{_PARTIAL_MARK}"
         if leftover.name.startswith(own):
             pid = leftover.name[len(own) :].split("-", 1)[0]
         elif (found := _PARTIAL_NAME.fullmatch(leftover.name)) is not None:
@@ -164,7 +164,7 @@ def _leaves(data: TensorDictBase) -> dict[str, Tensor]:
     return dict(sorted(out.items()))
 
 
-def check_finite(data: TensorDictBase, where: str = "the dataset") -> None:
+def check_finite(data: TensorDictBase, where: str | None = None) -> None:
     """Raise :class:`DatasetNonFiniteError` if a float column of ``data`` holds NaN or inf.
 
     The message names the column, how many rows are bad and the first one, so
@@ -177,7 +177,8 @@ def check_finite(data: TensorDictBase, where: str = "the dataset") -> None:
         if bool(bad.any()):
             rows = bad.nonzero().reshape(-1)
             raise DatasetNonFiniteError(
-                f"{where}: column {key!r} holds NaN or inf in {rows.numel()} row(s), the first "
+                ("" if where is None else f"{where}: ")
+                + f"column {key!r} holds NaN or inf in {rows.numel()} row(s), the first "
                 f"is row {int(rows[0])}; NaN in the data turns every trained weight into NaN. "
                 "Fix or drop those episodes (or pass allow_nonfinite=True to keep them)."
             )
@@ -486,7 +487,7 @@ class EpisodicDataset:
         dims = _dims_of(task, data)
         _validate_layout(data, dims)
         if not allow_nonfinite:
-            check_finite(data, str(path) if path is not None else "the dataset")
+            check_finite(data, None if path is None else str(path))
         meta = dict(metadata or {})
         try:
             json.dumps(meta)

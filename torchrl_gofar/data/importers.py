@@ -148,7 +148,7 @@ def _naming(path: Path):
     try:
         yield
     except DatasetError as err:
-        raise type(err)(f"{path}: {str(err).removeprefix('the dataset: ')}") from None
+        raise type(err)(f"{path}: {err}") from None
 
 
 def _check_pickle_lengths(path: Path, data: bytes) -> None:

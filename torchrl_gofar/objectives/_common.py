@@ -45,17 +45,23 @@ def _check_reduction(reduction: str | None) -> str:
     return reduction
 
 
-def check_batch(tensordict, in_keys, name: str, optional: tuple = ()) -> None:
-    """Refuse a batch a loss cannot use, naming what is wrong.
-
-    An empty batch would give NaN means (silently NaN parameters after the
-    step); an absent key would surface deep inside the loss as ``'NoneType'
-    object has no attribute ...``.
-    """
+def refuse_empty(tensordict, name: str) -> None:
+    """An empty batch would give NaN means (silently NaN parameters after the step)."""
     if tensordict.batch_size.numel() == 0:
         raise ValueError(f"{name}: the batch is empty (batch size {list(tensordict.batch_size)}).")
+
+
+def missing_keys(tensordict, in_keys, optional: tuple = ()) -> list[NestedKey]:
+    """The ``in_keys`` absent from ``tensordict``, minus ``optional`` ones."""
     skip = {as_tuple(k) for k in optional}
-    missing = [k for k in in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip]
+    return [k for k in in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip]
+
+
+def check_batch(tensordict, in_keys, name: str, optional: tuple = ()) -> None:
+    """Refuse a batch a loss cannot use, naming what is wrong (an absent key would
+    otherwise surface deep inside the loss as ``'NoneType' object has no attribute``)."""
+    refuse_empty(tensordict, name)
+    missing = missing_keys(tensordict, in_keys, optional)
     if missing:
         raise KeyError(
             f"{name}: the input tensordict lacks {missing}. Rename them with loss.set_keys(...) "
@@ -143,12 +149,5 @@ class LazyInKeysMixin:
 
         Every loss calls this first, so an empty batch (NaN means) is refused here.
         """
-        if tensordict.batch_size.numel() == 0:
-            raise ValueError(
-                f"{type(self).__name__}: the batch is empty (batch size "
-                f"{list(tensordict.batch_size)})."
-            )
-        skip = {as_tuple(k) for k in (*self._optional_keys, *optional)}
-        return [
-            k for k in self.in_keys if tensordict.get(k, None) is None and as_tuple(k) not in skip
-        ]
+        refuse_empty(tensordict, type(self).__name__)
+        return missing_keys(tensordict, self.in_keys, (*self._optional_keys, *optional))

@@ -20,7 +20,7 @@ from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import default_value_kwargs
 from torchrl.objectives.value import TD0Estimator
 
-from torchrl_gofar.objectives._common import TORCHRL_OPTIONAL_KEYS, check_batch
+from torchrl_gofar.objectives._common import check_batch
 
 __all__ = ["ClampedTD0Estimator", "DDPG_HER_RELABEL_RATIO", "HERDDPGLoss", "make_ddpg_her_loss"]
 
@@ -109,10 +109,10 @@ class HERDDPGLoss(DDPGLoss):
 
     def _set_in_keys(self) -> None:
         super()._set_in_keys()
-        # the next action comes from the target actor, never from the batch; a key that is
-        # listed but absent makes tensordict take a TensorDict call for a keyword call
-        # (select_out_keys then filters nothing)
-        # the priority weight is read when present (a prioritised sampler), never required
+        # only what is read: the next action comes from the target actor and the priority
+        # weight is used when present (a prioritised sampler). A listed key that is absent
+        # makes tensordict take a TensorDict call for a keyword call (and select_out_keys
+        # then filters nothing).
         unused = {unravel_key(("next", key)) for key in self.actor_network.out_keys}
         unused.add(unravel_key(self.tensor_keys.priority_weight))
         self._in_keys = [k for k in self._in_keys if k not in unused]
@@ -141,7 +141,7 @@ class HERDDPGLoss(DDPGLoss):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        check_batch(tensordict, self.in_keys, "HERDDPGLoss", TORCHRL_OPTIONAL_KEYS)
+        check_batch(tensordict, self.in_keys, "HERDDPGLoss")  # in_keys: only what is read
         out = DDPGLoss.forward.__wrapped__(self, tensordict)
         td = tensordict.select(*self.actor_in_keys, strict=False).detach()
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
@@ -205,7 +205,7 @@ def make_ddpg_her_loss(
         >>> import torch
         >>> from torch import nn
         >>> from tensordict import TensorDict
-        >>> from tensordict.nn import TensorDictModule, dispatch
+        >>> from tensordict.nn import TensorDictModule
         >>> from torchrl_gofar.objectives import make_ddpg_her_loss
         >>> class Cat(nn.Module):
         ...     def __init__(self, n_in, n_out):

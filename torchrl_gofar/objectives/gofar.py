@@ -30,6 +30,7 @@ from torchrl_gofar.divergences import FDivergence, get_divergence
 from torchrl_gofar.objectives._common import (
     LazyInKeysMixin,
     TD0GammaMixin,
+    _check_reduction,
     as_tuple,
     flat_key,
     join_key,
@@ -310,9 +311,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     ) -> None:
         self._in_keys = None
         super().__init__()
-        reduction = "mean" if reduction is None else reduction
-        if reduction not in ("none", "mean", "sum"):
-            raise ValueError(f"reduction must be 'none', 'mean' or 'sum', got {reduction!r}.")
+        reduction = _check_reduction(reduction)
         self.reduction = reduction
         if actor_loss not in _ACTOR_LOSSES:
             raise ValueError(f"actor_loss must be one of {_ACTOR_LOSSES}, got {actor_loss!r}.")
@@ -335,10 +334,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         # normalised KL's log-mean-exp) can be returned per transition
         self._per_sample_dual = type(self.divergence).dual_term is FDivergence.dual_term
         if reduction == "none" and not self._per_sample_dual:
-            raise ValueError(
-                f"reduction='none' needs a dual that is a mean of per-transition terms; "
-                f"{self.divergence!r}'s is not (use 'mean' or 'sum')."
-            )
+            self._refuse_unreduced()
         self.delay_value = bool(delay_value)
         self.max_weight = max_weight
         self.probabilistic_actor = isinstance(
@@ -449,10 +445,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 loss = self._reduce_loss(terms.squeeze(-1), tensordict)
             else:  # a normalised dual: the mask weights the expectation
                 if self.reduction == "none":  # set after construction, which refuses it
-                    raise ValueError(
-                        f"reduction='none' needs a dual that is a mean of per-transition terms; "
-                        f"{type(self.divergence).__name__}'s is not."
-                    )
+                    self._refuse_unreduced()
                 w = None if mask is None else mask.to(residual.dtype)
                 v0_mean = v0.mean() if w is None else (v0 * w).sum() / w.sum().clamp_min(1)
                 loss = (1 - gamma) * v0_mean + self.dual_scale * self.divergence.dual_term(
@@ -464,6 +457,12 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         if value is not None:
             metadata["value_mean"] = value.detach().mean()
         return loss, metadata
+
+    def _refuse_unreduced(self) -> None:
+        raise ValueError(
+            f"reduction='none' needs a dual that is a mean of per-transition terms; "
+            f"{self.divergence!r}'s is not (use 'mean' or 'sum')."
+        )
 
     def _mask(self, tensordict: TensorDictBase, like: Tensor) -> Tensor | None:
         """The TorchRL loss mask (``("collector", "mask")`` by default) shaped like ``like``."""

@@ -174,8 +174,8 @@ class Trainer:
             torch.set_num_threads(cfg["num_threads"])
         self.device = torch.device(cfg["device"])
         self.task = get_task(cfg["task"]["name"])
+        # NaN / inf are refused by EpisodicDataset.load (every path of prepare_dataset)
         self.dataset = prepare_dataset(cfg, log=log)
-        _check_finite(self.dataset)
         if cfg["batch_size"] > self.dataset.num_transitions:
             raise ConfigError(
                 f"batch_size={cfg['batch_size']} exceeds the dataset's "
@@ -623,14 +623,6 @@ class Trainer:
 
 def _first_line(err: BaseException) -> str:
     return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
-
-
-def _check_finite(dataset) -> None:
-    """Refuse NaN / inf even in a dataset loaded with ``allow_nonfinite=True``: training on
-    it would turn every weight into NaN."""
-    from torchrl_gofar.data.dataset import check_finite
-
-    check_finite(dataset.data, str(dataset.path or "the dataset"))
 
 
 class _TensorDictStep:
