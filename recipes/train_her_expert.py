@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from torchrl_gofar.envs import available_tasks, get_task
+from torchrl_gofar.envs.fetch_variants import fetch_variant
 from torchrl_gofar.evaluation import evaluate
 from torchrl_gofar.online_her import load_her_checkpoint, load_her_policy, train_ddpg_her
 
@@ -34,6 +35,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--task", required=True, help=f"one of {', '.join(available_tasks())}")
     parser.add_argument("--out", required=True, type=Path, help="checkpoint path (.pt)")
     parser.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    parser.add_argument(
+        "--goal-radius",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="R",
+        help="R_MAX or R_MIN R_MAX (m): goals from that ring around the object's initial "
+        "position (Fetch object tasks; the narrow low-level controller of appendix G.4)",
+    )
+    parser.add_argument("--action-scale", type=float, default=None, help="Fetch variant")
+    parser.add_argument("--object-friction", type=float, default=None, help="Fetch variant")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--steps", type=int, default=None, help="env steps")
     budget.add_argument("--epochs", type=int, default=None, help="epochs of 50 cycles")
@@ -57,6 +69,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     task = get_task(args.task)  # clear error listing the tasks
+    variant = {
+        "goal_radius": args.goal_radius and tuple(args.goal_radius),
+        "action_scale": args.action_scale,
+        "object_friction": args.object_friction,
+    }
+    if any(v is not None for v in variant.values()):
+        if args.goal_radius is not None and len(args.goal_radius) not in (1, 2):
+            parser.error("--goal-radius takes R_MAX or R_MIN R_MAX")
+        if variant["goal_radius"] is not None and len(variant["goal_radius"]) == 1:
+            variant["goal_radius"] = variant["goal_radius"][0]
+        try:
+            task = fetch_variant(task.name, **variant)
+        except ValueError as err:
+            parser.error(str(err))
     if args.minutes is None and args.steps is None and args.epochs is None:
         parser.error("give --minutes, --steps or --epochs")
     torch.set_num_threads(args.threads)

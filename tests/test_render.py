@@ -41,3 +41,30 @@ def test_bad_extension_and_no_backend(tmp_path, monkeypatch):
     assert not render.rendering_available()
     with pytest.raises(RuntimeError, match="No OpenGL backend works"):
         render.render_episodes(None, "FetchReach", tmp_path / "x.gif")
+
+
+def test_markers_are_drawn_in_the_frames(tmp_path):
+    _require_gl()
+    import imageio.v3 as iio
+
+    def far_marker(td):  # a big sphere in front of the default camera
+        return [
+            {
+                "pos": np.array([1.3, 0.75, 0.7]),
+                "size": np.full(3, 0.08),
+                "rgba": np.array([1.0, 0.85, 0.0, 1.0]),
+            }
+        ]
+
+    common = dict(episodes=1, max_steps=2, width=64, height=48, seed=0)
+    plain = iio.imread(
+        render.render_episodes(None, "FetchReach", tmp_path / "a.gif", **common), index=None
+    )
+    marked = iio.imread(
+        render.render_episodes(
+            None, "FetchReach", tmp_path / "b.gif", markers=far_marker, **common
+        ),
+        index=None,
+    )
+    assert np.array_equal(plain[0], marked[0])  # the reset frame has no step yet
+    assert np.abs(plain[1:].astype(np.int16) - marked[1:]).sum() > 1000

@@ -221,10 +221,12 @@ def test_algorithm_yaml_matches_the_library_defaults(path):
 
 
 def test_task_yaml_covers_every_task():
-    from torchrl_gofar.envs import available_tasks
+    from torchrl_gofar.envs import available_tasks, get_task
 
     names = {yaml.safe_load(p.read_text())["name"] for p in (CONFIGS / "task").glob("*.yaml")}
-    assert names == set(available_tasks())
+    # derived tasks (Fetch variants, goal-space planner views) are registered on demand
+    derived = {"variant", "goal-space"}
+    assert names == {n for n in available_tasks() if not derived & set(get_task(n).tags)}
 
 
 def test_optional_logger_backend_missing_is_a_clear_error(cache, tmp_path):

@@ -23,6 +23,8 @@ _EXPORTS = {
     "check_finite": "dataset",
     "EpisodicDataset": "dataset",
     "mix_datasets": "dataset",
+    "GoalSpaceView": "goal_space",
+    "goal_space_view": "goal_space",
     "EXPERT_TASKS": "experts",
     "SCRIPTED_EXPERTS": "experts",
     "FetchPickAndPlaceExpert": "experts",
@@ -52,6 +54,7 @@ __all__ = [
     "FetchPickAndPlaceExpert",
     "FetchPushExpert",
     "FetchReachExpert",
+    "GoalSpaceView",
     "HindsightRelabel",
     "RandomPolicy",
     "RestrictedUnpickler",
@@ -59,6 +62,7 @@ __all__ = [
     "STRATEGIES",
     "check_finite",
     "collect",
+    "goal_space_view",
     "load_gofar_pickle",
     "load_minari",
     "load_ogbench_npz",
@@ -105,6 +109,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         RandomPolicy,
         scripted_expert,
     )
+    from torchrl_gofar.data.goal_space import GoalSpaceView, goal_space_view
     from torchrl_gofar.data.importers import (
         RestrictedUnpickler,
         load_gofar_pickle,

@@ -6,7 +6,13 @@ task; ``get_task(name)`` gives its sizes and its vectorised ``reward_fn`` /
 simulators themselves are imported only when an env is built.
 """
 
-from torchrl_gofar.envs import dclaw, dm_control_tasks, gym_robotics, ogbench_tasks  # noqa: F401
+from torchrl_gofar.envs import (  # noqa: F401
+    dclaw,
+    dm_control_tasks,
+    gym_robotics,
+    ogbench_tasks,
+    point_mass,
+)
 from torchrl_gofar.envs.common import SuccessInfoReader, check_goal_env, threshold_goal_fns
 from torchrl_gofar.envs.registry import (
     GoalTask,

@@ -99,12 +99,21 @@ def available_tasks() -> list[str]:
 
 
 def get_task(name: str | GoalTask) -> GoalTask:
-    """Look a task up by name; unknown names list the valid ones."""
+    """Look a task up by name; unknown names list the valid ones.
+
+    A Fetch variant name such as ``"FetchPush[goal_radius=0-0.1]"``
+    (:func:`~torchrl_gofar.envs.fetch_variants.fetch_variant`) is registered on
+    first use, so worker processes and configs can name variants directly.
+    """
     if isinstance(name, GoalTask):
         return name
     try:
         return _TASKS[name]
     except KeyError:
+        if isinstance(name, str) and name.endswith("]") and "[" in name:
+            from torchrl_gofar.envs.fetch_variants import variant_from_name
+
+            return variant_from_name(name)
         lowered = {k.lower(): k for k in _TASKS}
         hint = f" Did you mean {lowered[name.lower()]!r}?" if name.lower() in lowered else ""
         raise ValueError(

@@ -172,6 +172,8 @@ def render_episodes(
     width: int = 256,
     height: int = 256,
     max_steps: int | None = None,
+    markers: Callable | None = None,
+    env_kwargs: dict | None = None,
 ) -> Path:
     """Roll out ``policy`` on a task and write the frames to ``path``.
 
@@ -190,6 +192,11 @@ def render_episodes(
         width, height: frame size in pixels.
         max_steps: cut each episode after this many steps (default: the
             task's own horizon).
+        markers: ``markers(td) -> [dict, ...]``: extra spheres drawn in each
+            frame after a step, as gymnasium's MuJoCo ``add_marker`` options
+            (``pos``, ``size``, ``rgba``); e.g. a planner's subgoals, which
+            :class:`~torchrl_gofar.planning.HierarchicalPolicy` writes into ``td``.
+        env_kwargs: more keyword arguments for the task's env builder.
 
     Returns:
         the path written.
@@ -215,7 +222,9 @@ def render_episodes(
     os.environ["MUJOCO_GL"] = backend
     os.environ.setdefault("PYOPENGL_PLATFORM", backend)
     try:
-        env = make_env(task, render_mode="rgb_array", width=width, height=height)
+        env = make_env(
+            task, render_mode="rgb_array", width=width, height=height, **(env_kwargs or {})
+        )
     except TypeError as err:
         raise RuntimeError(
             f"Task {task.name!r} does not support rgb_array rendering ({err})."
@@ -225,7 +234,12 @@ def render_episodes(
         env.close()
         raise RuntimeError(f"Task {task.name!r} is not backed by a gymnasium env; cannot render.")
 
-    def frame() -> np.ndarray:
+    def frame(td=None) -> np.ndarray:
+        if markers is not None and td is not None:
+            # gymnasium's off-screen viewer draws its queued markers once, then clears them
+            viewer = gym_env.unwrapped.mujoco_renderer._get_viewer("rgb_array")
+            for marker in markers(td):
+                viewer.add_marker(**marker)
         image = gym_env.render()
         if image is None:
             raise RuntimeError(f"Task {task.name!r} returned no rgb_array frame.")
@@ -245,7 +259,7 @@ def render_episodes(
                     else:
                         td = policy(td)
                     td = env.step(td)
-                    frames.append(frame())
+                    frames.append(frame(td))
                     if td.get(("next", "done")).any():
                         break
                     td = step_mdp(td)
