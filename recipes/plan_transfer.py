@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 
 from torchrl_gofar.envs import get_task, make_env
 
@@ -50,13 +51,35 @@ def _parse(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="FetchPush", help="the task of the dataset and evaluation")
     p.add_argument("--dataset", required=True, type=Path, help="offline data for the planner")
-    p.add_argument("--low", nargs="+", required=True, type=Path, help="low-level checkpoints")
+    p.add_argument("--low", nargs="+", default=[], type=Path, help="low-level checkpoints")
     p.add_argument("--transfer-low", nargs="*", default=[], type=Path)
+    p.add_argument(
+        "--scripted-reach",
+        type=float,
+        default=None,
+        metavar="R",
+        help="instead of checkpoints: the scripted push expert limited to goals within R m of "
+        "the object (a stand-in low level; --seeds are then the planners' seeds)",
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--transfer-task", default=None, help="e.g. 'FetchPush[action_scale=0.5]'")
     p.add_argument("--narrow-radius", type=float, default=0.1, help="the low level's goal radius")
     p.add_argument("--k", type=int, default=5, help="steps per planner subgoal")
     p.add_argument("--num-subgoals", type=int, default=8)
     p.add_argument("--replan-every", type=int, default=None, help="off: the paper")
+    p.add_argument(
+        "--max-step", type=float, default=None, help="cap subgoal spacing (m); off: the paper"
+    )
+    p.add_argument(
+        "--advance",
+        choices=("time", "reached"),
+        default="time",
+        help="next subgoal every --k steps (the paper) or once the current one is reached",
+    )
+    p.add_argument("--max-hold", type=int, default=None, help="with --advance reached")
+    p.add_argument(
+        "--planner-dir", type=Path, default=None, help="planner cache (default OUT/planners)"
+    )
     p.add_argument("--planner-updates", type=int, default=10_000)
     p.add_argument("--planner-batch", type=int, default=512)
     p.add_argument("--episodes", type=int, default=100)
@@ -70,6 +93,8 @@ def _parse(argv):
     for path in [args.dataset, *args.low, *args.transfer_low]:
         if not path.exists():
             p.error(f"{path} does not exist")
+    if bool(args.low) == (args.scripted_reach is not None):
+        p.error("give either --low checkpoints or --scripted-reach")
     if args.transfer_low and not args.transfer_task:
         p.error("--transfer-low needs --transfer-task (the embodiment it was trained on)")
     if args.transfer_low and len(args.transfer_low) > len(args.low):
@@ -77,6 +102,31 @@ def _parse(argv):
     if min(args.k, args.num_subgoals, args.episodes, args.planner_updates) < 1:
         p.error("--k, --num-subgoals, --episodes and --planner-updates must be positive")
     return args
+
+
+class ReachLimited(TensorDictModuleBase):
+    """The scripted push expert, acting only on goals within ``reach`` of the object.
+
+    A stand-in for a narrow-goal controller whose reach is known exactly: it
+    pushes like :class:`~torchrl_gofar.data.FetchPushExpert` when the goal is
+    close, and holds still otherwise.
+    """
+
+    in_keys = ["observation", "achieved_goal", "desired_goal"]
+    out_keys = ["action"]
+
+    def __init__(self, reach: float) -> None:
+        super().__init__()
+        from torchrl_gofar.data import FetchPushExpert
+
+        self.reach = reach
+        self.expert = FetchPushExpert()
+
+    def forward(self, td):
+        td = self.expert(td)
+        gap = torch.linalg.norm(td["desired_goal"] - td["achieved_goal"], dim=-1, keepdim=True)
+        td["action"] = torch.where(gap > self.reach, torch.zeros_like(td["action"]), td["action"])
+        return td
 
 
 def initial_distances(task_name: str, episodes: int, seed: int, num_envs: int) -> torch.Tensor:
@@ -102,7 +152,7 @@ def initial_distances(task_name: str, episodes: int, seed: int, num_envs: int) -
 def _planner(args, seed: int, dataset, log):
     from torchrl_gofar.planning import GoalPlanner, train_planner
 
-    path = args.out / "planners" / f"planner_s{seed}.pt"
+    path = (args.planner_dir or args.out / "planners") / f"planner_s{seed}_k{args.k}.pt"
     if path.exists():
         planner = GoalPlanner.load(path)
         if (planner.k, planner.config.get("updates")) == (args.k, args.planner_updates):
@@ -279,40 +329,41 @@ def main(argv=None) -> dict:
     dataset = EpisodicDataset.load(args.dataset)
     records = []
 
+    def low_level(ckpt):
+        if args.scripted_reach is not None:
+            return lambda: ReachLimited(args.scripted_reach)
+        return lambda: load_her_policy(ckpt)
+
     def hierarchical(planner, ckpt):
         return lambda: HierarchicalPolicy(
             planner,
-            load_her_policy(ckpt),
+            low_level(ckpt)(),
             num_subgoals=args.num_subgoals,
             steps_per_subgoal=args.k,
             replan_every=args.replan_every,
+            max_step=args.max_step,
+            advance=args.advance,
+            max_hold=args.max_hold,
         )
 
     planners = {}
-    for seed, ckpt in enumerate(args.low):
+    lows = args.low if args.low else [None] * len(args.seeds)
+    seeds = list(range(len(lows))) if args.low else list(args.seeds)
+    transfer_lows = list(args.transfer_low)
+    if args.scripted_reach is not None and transfer:
+        transfer_lows = [None] * len(seeds)  # the same scripted controller on the other robot
+    for seed, ckpt in zip(seeds, lows, strict=True):
         planners[seed] = planner = _planner(args, seed, dataset, log)
-        records.append(
-            _evaluate(args, "low_narrow", seed, lambda c=ckpt: load_her_policy(c), narrow, log)
-        )
-        records.append(
-            _evaluate(args, "low", seed, lambda c=ckpt: load_her_policy(c), task.name, log)
-        )
+        low = low_level(ckpt)
+        records.append(_evaluate(args, "low_narrow", seed, low, narrow, log))
+        records.append(_evaluate(args, "low", seed, low, task.name, log))
         records.append(
             _evaluate(args, "hierarchical", seed, hierarchical(planner, ckpt), task.name, log)
         )
-    for seed, ckpt in enumerate(args.transfer_low):
-        low = lambda c=ckpt: load_her_policy(c)  # noqa: E731
-        records.append(_evaluate(args, "transfer_low", seed, low, transfer, log))
-        records.append(
-            _evaluate(
-                args,
-                "transfer_hierarchical",
-                seed,
-                hierarchical(planners[seed], ckpt),
-                transfer,
-                log,
-            )
-        )
+    for seed, ckpt in zip(seeds, transfer_lows, strict=False):
+        records.append(_evaluate(args, "transfer_low", seed, low_level(ckpt), transfer, log))
+        hier = hierarchical(planners[seed], ckpt)
+        records.append(_evaluate(args, "transfer_hierarchical", seed, hier, transfer, log))
 
     start_dist = {
         name: initial_distances(name, args.episodes, args.eval_seed, args.num_envs)
@@ -327,7 +378,7 @@ def main(argv=None) -> dict:
 
         if rendering_available():
             gif = render_episodes(
-                hierarchical(planners[0], args.low[0])(),
+                hierarchical(planners[seeds[0]], lows[0])(),
                 task.name,
                 args.out / "planned_episodes.gif",
                 episodes=args.gif_episodes,
@@ -344,12 +395,15 @@ def main(argv=None) -> dict:
         "command": " ".join(["python", "recipes/plan_transfer.py", *(argv or sys.argv[1:])]),
         "dataset": str(args.dataset),
         "dataset_checksum": dataset.checksum,
-        "low": [str(p) for p in args.low],
+        "low": [str(p) for p in args.low] or f"scripted push expert, reach {args.scripted_reach} m",
         "transfer_low": [str(p) for p in args.transfer_low],
         "transfer_task": transfer,
         "k": args.k,
         "num_subgoals": args.num_subgoals,
         "replan_every": args.replan_every,
+        "max_step": args.max_step,
+        "advance": args.advance,
+        "max_hold": args.max_hold,
         "planner_updates": args.planner_updates,
         "episodes": args.episodes,
         "eval_seed": args.eval_seed,

@@ -75,12 +75,12 @@ class CountingPlanner(GoalPlanner):
         super().__init__(torch.nn.Identity(), torch.ones(2), k)
         self.calls = 0
 
-    def next_subgoal(self, goal, final_goal):
+    def next_subgoal(self, goal, final_goal, max_step=None):
         return goal + torch.tensor([0.01, 0.0])
 
-    def plan(self, start, final_goal, num_subgoals):
+    def plan(self, start, final_goal, num_subgoals, max_step=None):
         self.calls += 1
-        return super().plan(start, final_goal, num_subgoals)
+        return super().plan(start, final_goal, num_subgoals, max_step)
 
 
 @pytest.fixture(scope="module")
@@ -190,6 +190,22 @@ def test_planner_training_moves_subgoals_towards_the_final_goal(data, trained):
     assert history["last_distance"][-1] < history["last_distance"][0]
 
 
+def test_max_step_caps_the_distance_between_subgoals(trained):
+    planner, _ = trained
+    start, final = torch.full((64, 2), -0.9), torch.full((64, 2), 0.9)
+    free = planner.plan(start, final, 6)
+    capped = planner.plan(start, final, 6, max_step=0.05)
+    steps = torch.linalg.norm(torch.diff(torch.cat([start[:, None], capped], 1), dim=1), dim=-1)
+    assert steps.max() <= 0.05 + 1e-5
+    first_free = torch.linalg.norm(free[:, 0] - start, dim=-1)
+    assert first_free.min() > 0.05  # the cap changed something
+    # the capped step points the same way as the free one
+    cos = torch.nn.functional.cosine_similarity(free[:, 0] - start, capped[:, 0] - start, dim=-1)
+    assert cos.min() > 0.999
+    with pytest.raises(ValueError, match="max_step"):
+        planner.plan(start, final, 2, max_step=0.0)
+
+
 def test_planner_save_and_load_round_trip(trained, tmp_path):
     planner, _ = trained
     path = planner.save(tmp_path / "planner.pt")
@@ -249,11 +265,44 @@ def test_hierarchical_policy_replans_when_asked_and_on_a_new_episode():
     torch.testing.assert_close(batch["hierarchy", "subgoals"][0, 0], torch.tensor([0.01, 0.0]))
 
 
+def test_reached_mode_moves_on_once_the_subgoal_is_achieved_or_held_too_long():
+    planner = CountingPlanner()
+    policy = HierarchicalPolicy(
+        planner,
+        ReachNearby(reach=0.0),
+        num_subgoals=3,
+        advance="reached",
+        reach_threshold=0.005,
+        max_hold=4,
+    )
+    td = TensorDict(
+        {
+            "observation": torch.zeros(2, 2),
+            "achieved_goal": torch.zeros(2, 2),
+            "desired_goal": torch.ones(2, 2),
+        },
+        [2],
+    )
+    td = policy(td)  # plan: subgoals (0.01, 0), (0.02, 0), (0.03, 0)
+    torch.testing.assert_close(td["subgoal"], torch.tensor([[0.01, 0.0]] * 2))
+    td["achieved_goal"] = torch.tensor([[0.01, 0.0], [0.0, 0.0]])  # env 0 reached g_1
+    td = policy(td)
+    assert td["hierarchy", "index"].flatten().tolist() == [1, 0]
+    for _ in range(3):  # env 1 never gets there: after max_hold steps it moves on anyway
+        td = policy(td)
+    assert td["hierarchy", "index"].flatten().tolist() == [1, 1]
+    assert planner.calls == 1
+
+
 def test_hierarchical_policy_checks_its_arguments():
     with pytest.raises(ValueError, match="num_subgoals"):
         HierarchicalPolicy(CountingPlanner(), ReachNearby(), num_subgoals=0)
     with pytest.raises(ValueError, match="replan_every"):
         HierarchicalPolicy(CountingPlanner(), ReachNearby(), num_subgoals=2, replan_every=0)
+    with pytest.raises(ValueError, match="advance"):
+        HierarchicalPolicy(CountingPlanner(), ReachNearby(), num_subgoals=2, advance="soon")
+    with pytest.raises(ValueError, match="max_step"):
+        HierarchicalPolicy(CountingPlanner(), ReachNearby(), num_subgoals=2, max_step=-1.0)
 
 
 def test_the_planner_lets_a_short_sighted_controller_reach_far_goals(trained):

@@ -180,3 +180,39 @@ def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
         collect_composition(
             "FetchSlide", {"expert": 0.1, "random": 0.9}, num_episodes=2, path=tmp_path / "s"
         )
+
+
+def test_plan_transfer_recipe_runs_caches_and_reports(tmp_path):
+    """The G.4 experiment end to end at toy size: planner, evaluations, table, plot, cache."""
+    data = tmp_path / "push"
+    collect("FetchPush", "expert", num_episodes=4, num_workers=0, progress=False, path=data)
+    recipe = _load("plan_transfer")
+    args = [
+        "--dataset", str(data), "--scripted-reach", "0.1", "--seeds", "0",
+        "--transfer-task", "FetchPush[action_scale=0.5]", "--planner-updates", "3",
+        "--planner-batch", "16", "--episodes", "2", "--num-envs", "1", "--gif-episodes", "0",
+        "--num-subgoals", "2", "--out", str(tmp_path / "out"), "--no-progress",
+    ]  # fmt: skip
+    summary = recipe.main(args)
+    conditions = [r["condition"] for r in summary["results"]]
+    assert conditions == [
+        "low_narrow",
+        "low",
+        "hierarchical",
+        "transfer_low",
+        "transfer_hierarchical",
+    ]
+    out = tmp_path / "out"
+    assert (out / "planners" / "planner_s0_k5.pt").exists()
+    assert (out / "success_vs_distance.png").stat().st_size > 0
+    table = (out / "table.md").read_text()
+    assert table.count("\n") == 7  # header, rule, five conditions
+    # a second run reads every evaluation from the cache and gives the same table
+    first = {f.name: f.read_text() for f in (out / "evals").iterdir()}
+    again = recipe.main(args)
+    assert [r["summary"] for r in again["results"]] == [r["summary"] for r in summary["results"]]
+    assert {f.name: f.read_text() for f in (out / "evals").iterdir()} == first
+    with pytest.raises(SystemExit):
+        recipe.main(
+            ["--dataset", str(data), "--out", str(out)]
+        )  # neither --low nor --scripted-reach

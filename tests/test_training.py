@@ -448,7 +448,7 @@ def test_a_full_disk_is_one_clear_error_and_keeps_the_previous_checkpoint(
     with pytest.raises(RunError, match="disk full"):
         trainer.run()
     assert (run / CHECKPOINT).read_bytes() == before  # untouched
-    assert not list((run / "checkpoints").glob(".*.tmp"))  # no partial file left
+    assert not list((run / "checkpoints").glob(".*.partial-*"))  # no partial file left
 
 
 @pytest.mark.parametrize("algorithm", available_algorithms())

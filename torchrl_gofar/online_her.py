@@ -49,6 +49,7 @@ from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.relabel import HindsightRelabel
 from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
 from torchrl_gofar.networks import (
@@ -375,9 +376,8 @@ def save_her_checkpoint(
         "critic": critic.module.state_dict() if critic is not None else None,
         "extra": dict(extra or {}),
     }
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # a checkpoint is complete or absent
+    with atomic_path(path) as tmp:  # a checkpoint is complete or absent
+        torch.save(state, tmp)
     return path
 
 

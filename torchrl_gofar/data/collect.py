@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetCorruptedError, DatasetError, EpisodicDataset
 from torchrl_gofar.data.experts import RandomPolicy, scripted_expert
 
@@ -84,12 +85,10 @@ def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episode
                 }
             )
     env.close()
-    tmp = f"{out}.tmp{os.getpid()}"
     try:
-        torch.save(records, tmp)
-        os.replace(tmp, out)  # atomic: a shard file is complete or absent
+        with atomic_path(out) as tmp:  # a shard file is complete or absent
+            torch.save(records, tmp)
     except (OSError, RuntimeError) as err:  # a full disk surfaces as either
-        Path(tmp).unlink(missing_ok=True)
         raise OSError(f"could not write the shard {out} ({err}); is the disk full?") from None
     return shard, sum(int(r["actions"].shape[0]) for r in records)
 

@@ -26,7 +26,6 @@ import os
 import pickle
 import pickletools
 import re
-import uuid
 import warnings
 import zipfile
 from collections.abc import Callable, Mapping
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import (
     DatasetError,
     DatasetTaskMismatchError,
@@ -338,16 +338,8 @@ def save_gofar_pickle(
         "u": episodes("action", False),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:12]}"
-    try:
-        with open(tmp, "wb") as f:
-            pickle.dump(buffer, f, protocol=4)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        pickle.dump(buffer, f, protocol=4)
     return path
 
 

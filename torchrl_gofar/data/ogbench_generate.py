@@ -55,7 +55,6 @@ import math
 import multiprocessing as mp
 import os
 import time
-import uuid
 from collections.abc import Callable, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -64,6 +63,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetError, EpisodicDataset
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
@@ -362,16 +362,8 @@ def _write_npz(path: Path, episodes: list[dict[str, Any]], with_state: bool, ove
             if key in episodes[0]:
                 arrays[key] = np.concatenate([ep[key] for ep in episodes])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:12]}"
-    try:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
     return path
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar._ray import claim_kill, init_ray, kill_once_marker
 
 __all__ = ["collect_shards_on_ray"]
@@ -39,9 +40,8 @@ def _shard_records(
 
 
 def _save_shard(records: list[dict[str, torch.Tensor]], path: Path) -> None:
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
-    torch.save(records, tmp)
-    os.replace(tmp, path)  # a shard file is complete or absent, as with local workers
+    with atomic_path(path) as tmp:  # a shard file is complete or absent, as with local workers
+        torch.save(records, tmp)
 
 
 def collect_shards_on_ray(

@@ -11,8 +11,9 @@ plans a fresh sequence from the current achieved goal every ``m`` steps.
 
 The plan is part of the rollout's data, not hidden state in the module: the
 policy writes ``("hierarchy", "subgoals")`` ``[*batch, n, goal_dim]``,
-``("hierarchy", "step")`` (steps since the plan was made) and
-``("hierarchy", "final_goal")``, which TorchRL's rollouts carry to the next
+``("hierarchy", "step")`` (steps since the plan was made),
+``("hierarchy", "index")`` / ``("hierarchy", "held")`` (the current subgoal
+and how long it has been held) and ``("hierarchy", "final_goal")``, which TorchRL's rollouts carry to the next
 step, plus ``"subgoal"`` (the goal the low level saw at this step). A new plan
 is made where these entries are absent (the first step after a reset), where
 ``is_init`` is True (add TorchRL's ``InitTracker`` to an env that resets
@@ -46,6 +47,14 @@ class HierarchicalPolicy(TensorDictModuleBase):
         replan_every: ``None`` (default, the paper): never re-plan during an
             episode; ``m``: a new plan from the current achieved goal every
             ``m`` steps.
+        max_step: cap on the distance between consecutive subgoals (an
+            extension, ``None`` by default; see :meth:`GoalPlanner.next_subgoal`).
+        advance: when the next subgoal takes over. ``"time"`` (default, G.4):
+            every ``steps_per_subgoal`` steps, whatever happened. ``"reached"``
+            (an extension): once the achieved goal is within
+            ``reach_threshold`` of the current subgoal, or after ``max_hold``
+            steps on it (``None``: no limit), for low levels that need a
+            variable time per subgoal (e.g. to get behind an object first).
         goal_key, achieved_goal_key: the env's goal entries.
         action_key: the entries of the low level's output copied back.
 
@@ -75,6 +84,10 @@ class HierarchicalPolicy(TensorDictModuleBase):
         num_subgoals: int,
         steps_per_subgoal: int | None = None,
         replan_every: int | None = None,
+        max_step: float | None = None,
+        advance: str = "time",
+        reach_threshold: float = 0.05,
+        max_hold: int | None = None,
         goal_key: str = "desired_goal",
         achieved_goal_key: str = "achieved_goal",
         action_key: str = "action",
@@ -94,6 +107,20 @@ class HierarchicalPolicy(TensorDictModuleBase):
         self.num_subgoals = num_subgoals
         self.steps_per_subgoal = steps
         self.replan_every = replan_every
+        if max_step is not None and not max_step > 0:
+            raise ValueError(f"max_step must be None or positive, got {max_step!r}.")
+        self.max_step = max_step
+        if advance not in ("time", "reached"):
+            raise ValueError(f"advance must be 'time' or 'reached', got {advance!r}.")
+        if not reach_threshold > 0:
+            raise ValueError(f"reach_threshold must be positive, got {reach_threshold!r}.")
+        if max_hold is not None and (not isinstance(max_hold, int) or max_hold < 1):
+            raise ValueError(f"max_hold must be None or a positive integer, got {max_hold!r}.")
+        self.advance, self.reach_threshold, self.max_hold = (
+            advance,
+            float(reach_threshold),
+            max_hold,
+        )
         self.goal_key = goal_key
         self.achieved_goal_key = achieved_goal_key
         self.action_key = action_key
@@ -106,6 +133,8 @@ class HierarchicalPolicy(TensorDictModuleBase):
             "subgoal",
             (_STATE, "subgoals"),
             (_STATE, "step"),
+            (_STATE, "index"),
+            (_STATE, "held"),
             (_STATE, "final_goal"),
         ]
 
@@ -128,19 +157,38 @@ class HierarchicalPolicy(TensorDictModuleBase):
         need = self._needs_plan(tensordict, final)
         batch = final.shape[:-1]
         if need is None:
-            subgoals = self.planner.plan(achieved, final, self.num_subgoals)
-            step = torch.zeros((*batch, 1), dtype=torch.long, device=final.device)
+            subgoals = self.planner.plan(achieved, final, self.num_subgoals, self.max_step)
+            zero = torch.zeros((*batch, 1), dtype=torch.long, device=final.device)
+            step, index, held = zero, zero, zero
         else:
             subgoals = tensordict.get((_STATE, "subgoals"))
             step = tensordict.get((_STATE, "step"))
+            index = tensordict.get((_STATE, "index"))
+            held = tensordict.get((_STATE, "held"))
             if bool(need.any()):  # one host read per step, as env stepping needs anyway
-                fresh = self.planner.plan(achieved, final, self.num_subgoals)
+                fresh = self.planner.plan(achieved, final, self.num_subgoals, self.max_step)
                 subgoals = torch.where(need[..., None, None], fresh, subgoals)
-                step = torch.where(need[..., None], torch.zeros_like(step), step)
-        index = step // self.steps_per_subgoal  # [*batch, 1]; n: the episode's own goal
-        held = torch.cat([subgoals, final.unsqueeze(-2)], dim=-2)
-        index = index.clamp_max(self.num_subgoals)
-        current = held.gather(-2, index[..., None].expand(*batch, 1, final.shape[-1])).squeeze(-2)
+                keep = ~need[..., None]
+                step, index, held = (
+                    torch.where(keep, x, torch.zeros_like(x)) for x in (step, index, held)
+                )
+        # the goal sequence: subgoals 1..n, then the episode's own goal (index n)
+        goals = torch.cat([subgoals, final.unsqueeze(-2)], dim=-2)
+
+        def goal_at(i):
+            return goals.gather(-2, i[..., None].expand(*batch, 1, final.shape[-1])).squeeze(-2)
+
+        if self.advance == "time":
+            move_on = held >= self.steps_per_subgoal
+        else:  # "reached": the current subgoal is achieved (or held past its limit)
+            gap = torch.linalg.norm(achieved - goal_at(index), dim=-1, keepdim=True)
+            move_on = gap < self.reach_threshold
+            if self.max_hold is not None:
+                move_on = move_on | (held >= self.max_hold)
+        move_on = move_on & (index < self.num_subgoals)
+        index = index + move_on.long()
+        held = torch.where(move_on, torch.zeros_like(held), held)
+        current = goal_at(index)
         if self._low_in_keys is None:
             low_td = tensordict.exclude(_STATE, "subgoal").copy()
         else:
@@ -151,5 +199,7 @@ class HierarchicalPolicy(TensorDictModuleBase):
         tensordict.set("subgoal", current)
         tensordict.set((_STATE, "subgoals"), subgoals)
         tensordict.set((_STATE, "step"), step + 1)
+        tensordict.set((_STATE, "index"), index)
+        tensordict.set((_STATE, "held"), held + 1)
         tensordict.set((_STATE, "final_goal"), final.clone())
         return tensordict

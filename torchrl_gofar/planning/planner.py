@@ -31,6 +31,8 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_gofar._atomic import atomic_path
+
 __all__ = ["PLANNER_DEFAULTS", "GoalPlanner", "plan_quality", "train_planner"]
 
 #: overrides of the ``gofar_binary`` defaults for a planner (G.4 gives no values)
@@ -88,23 +90,42 @@ class GoalPlanner(nn.Module):
     def goal_dim(self) -> int:
         return int(self.scale.numel())
 
-    def next_subgoal(self, goal: Tensor, final_goal: Tensor) -> Tensor:
-        """``goal + scale * pi_high(goal, final_goal)`` (deterministic), batched."""
+    def next_subgoal(
+        self, goal: Tensor, final_goal: Tensor, max_step: float | None = None
+    ) -> Tensor:
+        """``goal + scale * pi_high(goal, final_goal)`` (deterministic), batched.
+
+        ``max_step`` (an extension; G.4 has none): shorten the offset to at
+        most this length, e.g. the distance a low-level controller was trained
+        to reach.
+        """
         td = TensorDict({"observation": goal, "desired_goal": final_goal.to(goal)}, goal.shape[:-1])
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             action = self.actor(td).get("action")
-        return goal + self.scale.to(goal) * action
+        offset = self.scale.to(goal) * action
+        if max_step is not None:
+            length = torch.linalg.norm(offset, dim=-1, keepdim=True)
+            offset = offset * (max_step / length.clamp_min(max_step))
+        return goal + offset
 
-    def plan(self, start: Tensor, final_goal: Tensor, num_subgoals: int) -> Tensor:
+    def plan(
+        self,
+        start: Tensor,
+        final_goal: Tensor,
+        num_subgoals: int,
+        max_step: float | None = None,
+    ) -> Tensor:
         """Subgoals ``g_1 .. g_n`` from ``start``, each fed back to make the next.
 
         Returns ``[*batch, num_subgoals, goal_dim]``.
         """
         if num_subgoals < 1:
             raise ValueError(f"num_subgoals must be positive, got {num_subgoals}.")
+        if max_step is not None and not max_step > 0:
+            raise ValueError(f"max_step must be positive, got {max_step}.")
         goals, goal = [], start
         for _ in range(num_subgoals):  # sequential by definition; batched over envs
-            goal = self.next_subgoal(goal, final_goal)
+            goal = self.next_subgoal(goal, final_goal, max_step)
             goals.append(goal)
         return torch.stack(goals, dim=-2)
 
@@ -113,9 +134,8 @@ class GoalPlanner(nn.Module):
         """Write the planner (tensors and plain data only: ``weights_only`` loads it)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        torch.save({"config": self.config, "state_dict": self.state_dict()}, tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save({"config": self.config, "state_dict": self.state_dict()}, tmp)
         return path
 
     @classmethod

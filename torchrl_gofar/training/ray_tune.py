@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar._ray import KILL_WIPES_ENV, claim_kill, init_ray, kill_once_marker, require_ray
 from torchrl_gofar.evaluation import METRICS
 from torchrl_gofar.training.config import ConfigError, resolve_config
@@ -209,9 +210,8 @@ def _copy_item(src: Path, dst: Path) -> None:
     if src.is_dir():
         shutil.copytree(src, dst)
     else:
-        tmp = dst.with_name(f".{dst.name}.restore")
-        shutil.copy2(src, tmp)
-        os.replace(tmp, dst)
+        with atomic_path(dst) as tmp:
+            shutil.copy2(src, tmp)
 
 
 def restore_run_dirs(run_dirs: Sequence[Path], checkpoint_dir: Path | None) -> str:

@@ -36,6 +36,7 @@ import torch
 from torchrl.modules import MLP
 from tqdm.auto import tqdm
 
+from torchrl_gofar._atomic import atomic_path, atomic_write_text
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
 from torchrl_gofar.evaluation import METRICS, evaluate
@@ -79,16 +80,10 @@ def _load_yaml(path: Path) -> dict:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
     try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
+        atomic_write_text(path, text)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise RunError(f"could not write {path} ({err}); is the disk full?") from None
-    os.replace(tmp, path)
 
 
 def _rng_state() -> dict[str, Any]:
@@ -294,16 +289,14 @@ class Trainer:
                 state["logger"] = self.logger.state_dict()
             except NotImplementedError:
                 pass
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
-            torch.save(state, tmp)
+        try:  # a crash mid-save leaves the previous checkpoint intact
+            with atomic_path(path) as tmp:
+                torch.save(state, tmp)
         except (OSError, RuntimeError) as err:  # ENOSPC surfaces as either
-            tmp.unlink(missing_ok=True)
             raise RunError(
                 f"could not write the checkpoint {path} ({err}); is the disk full? The previous "
                 "checkpoint is intact: free some space and resume."
             ) from None
-        os.replace(tmp, path)  # a crash mid-save leaves the previous checkpoint intact
         return path
 
     def load_checkpoint(self) -> bool:
