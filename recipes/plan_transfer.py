@@ -283,7 +283,7 @@ def _plot(records, start_dist, path: Path, narrow: float) -> None:
     ax.set_xlabel("initial object-goal distance (m)")
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
