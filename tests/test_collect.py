@@ -182,7 +182,9 @@ def test_collection_workers_die_with_a_killed_parent(tmp_path):
         time.sleep(2.0)  # let the workers run their initializer
         parent.send_signal(signal.SIGKILL)
         parent.wait()
-        deadline = time.time() + 10
+        # a worker still importing torch on a loaded machine reaches its initializer late and
+        # exits there (its parent is gone); the loop ends as soon as all have exited
+        deadline = time.time() + 60
         alive = workers
         while alive and time.time() < deadline:
             time.sleep(0.2)
