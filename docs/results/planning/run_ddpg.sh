@@ -9,3 +9,6 @@ common="--dataset datasets/FetchPush-mix-1M --low $low --transfer-low $tlow --tr
 python recipes/plan_transfer.py $common --out runs/planning/ddpg_paper --gif-episodes 0 > runs/planning/ddpg_paper.log 2>&1 &
 python recipes/plan_transfer.py $common --max-step 0.08 --advance reached --max-hold 20 --out runs/planning/ddpg_reached --gif-episodes 3 > runs/planning/ddpg_reached.log 2>&1 &
 wait
+# a third setting, tried after the 20-step results (same episodes): subgoals held up to 40 steps
+mkdir -p runs/planning/ddpg_reached_hold40/evals && cp runs/planning/ddpg_reached/evals/low*.json runs/planning/ddpg_reached/evals/transfer_low_*.json runs/planning/ddpg_reached_hold40/evals/
+python recipes/plan_transfer.py $common --max-step 0.08 --advance reached --max-hold 40 --out runs/planning/ddpg_reached_hold40 --gif-episodes 0
