@@ -8,6 +8,9 @@
     python recipes/plan_transfer.py --dataset datasets/FetchPush-mix-1M \
         --low runs/planning/low_push_s0.pt runs/planning/low_push_s1.pt runs/planning/low_push_s2.pt \
         --out runs/planning/transfer
+    # or a scripted stand-in low level (the push expert, acting only on goals within 0.1 m)
+    python recipes/plan_transfer.py --dataset datasets/FetchPush-mix-1M --scripted-reach 0.1 \
+        --seeds 0 1 2 --max-step 0.08 --advance reached --max-hold 40 --out runs/planning/scripted
 
 Planner ``i`` (seed ``i``) runs over low-level controller ``i``; every
 controller, alone and under its planner, is scored on the same ``--episodes``
