@@ -51,7 +51,7 @@ are clipped.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
@@ -84,18 +84,14 @@ def goal_space_task(task: str | GoalTask) -> GoalTask:
         return get_task(name)
     except ValueError:
         pass
+    # same goal functions and horizon as the source; goal-sized state and action
     return register_task(
-        GoalTask(
+        replace(
+            base,
             name=name,
             make=_no_simulator,
             obs_dim=base.goal_dim,
-            goal_dim=base.goal_dim,
             action_dim=base.goal_dim,
-            max_steps=base.max_steps,
-            reward_fn=base.reward_fn,
-            success_fn=base.success_fn,
-            distance_fn=base.distance_fn,
-            return_offset=base.return_offset,
             source=f"goal-space view of {base.name} (torchrl_gofar.data.goal_space)",
             notes="state: current achieved goal; action: scaled offset of the next subgoal.",
             tags=(*base.tags, "goal-space"),

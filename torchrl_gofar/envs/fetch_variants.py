@@ -33,6 +33,7 @@ here, applied as gymnasium wrappers inside the env, so every tool (``collect``,
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -230,18 +231,11 @@ def fetch_variant(
     from torchrl_gofar.envs.gym_robotics import SPECS, make_gym_robotics_env
 
     described = ", ".join(f"{k}={v}" for k, v in options.items() if v is not None) or "none"
-    task = GoalTask(
+    # the parent's sizes, goal functions and horizon; only the simulator differs
+    task = replace(
+        parent,
         name=name,
         make=partial(make_gym_robotics_env, SPECS[base][0], variant=options),
-        obs_dim=parent.obs_dim,
-        goal_dim=parent.goal_dim,
-        action_dim=parent.action_dim,
-        max_steps=parent.max_steps,
-        reward_fn=parent.reward_fn,
-        success_fn=parent.success_fn,
-        distance_fn=parent.distance_fn,
-        return_offset=parent.return_offset,
-        source=parent.source,
         notes=f"{base} with {described} (torchrl_gofar.envs.fetch_variants). {parent.notes}",
         tags=(*parent.tags, "variant"),
     )
