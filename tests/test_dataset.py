@@ -373,14 +373,14 @@ def _raise(*args, **kwargs):
 
 def test_interrupted_save_leaves_nothing(task, tmp_path, monkeypatch):
     ds = _dataset(task, e=3)
-    monkeypatch.setattr(dataset_module, "_fsync_tree", _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset_io._fsync_tree", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds")
     assert list(tmp_path.iterdir()) == []
     # interrupting an overwrite keeps the old dataset intact
     monkeypatch.undo()
     _dataset(task, e=2).save(tmp_path / "ds")
-    monkeypatch.setattr(dataset_module, "_fsync_tree", _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset_io._fsync_tree", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds", overwrite=True)
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
@@ -391,8 +391,8 @@ def test_interrupted_save_leaves_nothing(task, tmp_path, monkeypatch):
 def test_hard_crash_leaves_nothing_loadable(task, tmp_path, monkeypatch, crash_in):
     # a crash where even the clean-up does not run (power cut, SIGKILL)
     ds = _dataset(task, e=3)
-    monkeypatch.setattr(dataset_module, "_remove_tree", lambda path: None)
-    monkeypatch.setattr(dataset_module, crash_in, _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset_io._remove_tree", lambda path: None)
+    monkeypatch.setattr(f"torchrl_gofar.data.dataset_io.{crash_in}", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds")
     assert not (tmp_path / "ds").exists()
