@@ -187,6 +187,61 @@ def collect(
     from torchrl_gofar.envs import get_task
 
     goal_task = get_task(task)
+    num_episodes = _check_request(
+        goal_task.max_steps, num_episodes, num_transitions, shard_episodes, path, overwrite, backend
+    )
+    work = _prepare_work_dir(task, policy, seed, num_episodes, shard_episodes, work_dir, path)
+    workers = (os.cpu_count() or 1) if num_workers is None else num_workers
+    shards, files, todo = _plan_shards(num_episodes, shard_episodes, work)
+    steps = goal_task.max_steps
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        # one rate: transitions per second of this run, averaged (smoothing=0), shards
+        # collected before a resume counted in the total but not in the rate (initial=)
+        bar = tqdm(
+            total=num_episodes * steps,
+            initial=(len(shards) - len(todo)) * shard_episodes * steps,
+            unit="tr",
+            desc=f"collect {task}",
+            smoothing=0,
+        )
+    start = time.perf_counter()
+
+    def _advance(n: int) -> None:
+        if bar is not None:
+            bar.update(n)
+
+    _collect_shards(task, policy, seed, todo, files, workers, backend, _advance)
+    if bar is not None:
+        bar.close()
+
+    episodes = _load_shards(shards, files)
+    metadata = {
+        "policy": description or (policy if isinstance(policy, str) else repr(policy)),
+        "seeds": {"base": seed, "shard_seed": "seed * 100003 + shard"},
+        "shard_episodes": shard_episodes,
+        "collection_seconds": round(time.perf_counter() - start, 1),
+        "task_source": goal_task.source,
+    }
+    dataset = EpisodicDataset.from_episode_list(episodes, task=task, metadata=metadata)
+    if path is not None:
+        dataset.save(path, overwrite=overwrite)
+        _remove_work_dir(work, files)
+    return dataset
+
+
+def _check_request(
+    max_steps: int,
+    num_episodes: int | None,
+    num_transitions: int | None,
+    shard_episodes: int,
+    path: str | os.PathLike | None,
+    overwrite: bool,
+    backend: str,
+) -> int:
+    """Check :func:`collect`'s arguments; returns the number of episodes to collect."""
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}.")
     if (num_episodes is None) == (num_transitions is None):
@@ -194,11 +249,24 @@ def collect(
     if num_episodes is None:
         if num_transitions <= 0:
             raise ValueError(f"num_transitions must be positive, got {num_transitions}.")
-        num_episodes = -(-num_transitions // goal_task.max_steps)
+        num_episodes = -(-num_transitions // max_steps)
     if num_episodes <= 0 or shard_episodes <= 0:
         raise ValueError("num_episodes and shard_episodes must be positive.")
     if path is not None and Path(path).exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it.")
+    return num_episodes
+
+
+def _prepare_work_dir(
+    task: str,
+    policy: PolicySpec,
+    seed: int,
+    num_episodes: int,
+    shard_episodes: int,
+    work_dir: str | os.PathLike | None,
+    path: str | os.PathLike | None,
+) -> Path:
+    """The shard directory (``<path>.shards`` or a new temporary one by default), manifest checked."""
     if work_dir is None:
         if path is not None:
             work_dir = f"{Path(path)}.shards"
@@ -218,40 +286,40 @@ def collect(
             "shard_episodes": shard_episodes,
         },
     )
-    workers = (os.cpu_count() or 1) if num_workers is None else num_workers
+    return work
 
+
+def _plan_shards(
+    num_episodes: int, shard_episodes: int, work: Path
+) -> tuple[list[tuple[int, int]], dict[int, Path], list[tuple[int, int]]]:
+    """``(shards, files, todo)``: every ``(shard, episodes)``, its file, those not on disk yet."""
     shards = [
         (k, min(shard_episodes, num_episodes - k * shard_episodes))
         for k in range(-(-num_episodes // shard_episodes))
     ]
     files = {k: work / f"shard_{k:06d}.pt" for k, _ in shards}
     todo = [(k, n) for k, n in shards if not files[k].exists()]
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    return shards, files, todo
 
-        # one rate: transitions per second of this run, averaged (smoothing=0), shards
-        # collected before a resume counted in the total but not in the rate (initial=)
-        bar = tqdm(
-            total=num_episodes * goal_task.max_steps,
-            initial=(len(shards) - len(todo)) * shard_episodes * goal_task.max_steps,
-            unit="tr",
-            desc=f"collect {task}",
-            smoothing=0,
-        )
-    start = time.perf_counter()
 
-    def _advance(n: int) -> None:
-        if bar is not None:
-            bar.update(n)
-
+def _collect_shards(
+    task: str,
+    policy: PolicySpec,
+    seed: int,
+    todo: list[tuple[int, int]],
+    files: dict[int, Path],
+    workers: int,
+    backend: str,
+    advance: Callable[[int], None],
+) -> None:
+    """Collect the ``todo`` shards (on Ray, in-process or in a process pool), ``advance``-ing by transitions."""
     if backend == "ray" and todo:
         from torchrl_gofar.data.ray_collect import collect_shards_on_ray
 
-        collect_shards_on_ray(task, policy, seed, todo, files, _advance)
+        collect_shards_on_ray(task, policy, seed, todo, files, advance)
     elif workers == 0 or len(todo) <= 1:
         for k, n in todo:
-            _advance(_collect_shard(task, policy, seed, k, n, str(files[k]))[1])
+            advance(_collect_shard(task, policy, seed, k, n, str(files[k]))[1])
     else:
         ctx = mp.get_context("spawn")  # fresh interpreters: no forked simulator/thread state
         with ProcessPoolExecutor(
@@ -265,10 +333,11 @@ def collect(
                 for k, n in todo
             ]
             for fut in as_completed(futures):
-                _advance(fut.result()[1])
-    if bar is not None:
-        bar.close()
+                advance(fut.result()[1])
 
+
+def _load_shards(shards: list[tuple[int, int]], files: dict[int, Path]) -> list[dict[str, Any]]:
+    """The episodes of every shard, in shard order; an unreadable shard says how to recover."""
     episodes: list[dict[str, Any]] = []
     for k, _ in shards:
         try:
@@ -279,19 +348,13 @@ def collect(
                 f"{str(err).splitlines()[0] if str(err) else ''}); delete it and run the same "
                 "command again: only the missing shards are collected."
             ) from None
-    metadata = {
-        "policy": description or (policy if isinstance(policy, str) else repr(policy)),
-        "seeds": {"base": seed, "shard_seed": "seed * 100003 + shard"},
-        "shard_episodes": shard_episodes,
-        "collection_seconds": round(time.perf_counter() - start, 1),
-        "task_source": goal_task.source,
-    }
-    dataset = EpisodicDataset.from_episode_list(episodes, task=task, metadata=metadata)
-    if path is not None:
-        dataset.save(path, overwrite=overwrite)
-        for f in files.values():
-            f.unlink(missing_ok=True)
-        (work / "manifest.json").unlink(missing_ok=True)
-        if not any(work.iterdir()):
-            work.rmdir()
-    return dataset
+    return episodes
+
+
+def _remove_work_dir(work: Path, files: dict[int, Path]) -> None:
+    """Remove the shards and the manifest, and the directory if nothing else is in it."""
+    for f in files.values():
+        f.unlink(missing_ok=True)
+    (work / "manifest.json").unlink(missing_ok=True)
+    if not any(work.iterdir()):
+        work.rmdir()

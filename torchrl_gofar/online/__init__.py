@@ -1,0 +1,60 @@
+"""Online DDPG + HER: train goal-conditioned experts where no scripted one exists.
+
+The paper's mixtures (appendix G.3) need expert episodes for FetchSlide and
+HandReach, for which no scripted controller is known. This package trains them
+online with DDPG (Lillicrap et al., 2016) and hindsight experience replay
+(HER, Andrychowicz et al., 2017), built from TorchRL pieces:
+
+* :mod:`~torchrl_gofar.online.episode_buffer`: :class:`EpisodeReplayBuffer`,
+  whole episodes in the :class:`~torchrl_gofar.data.EpisodicDataset` layout
+  with :class:`~torchrl_gofar.data.HindsightRelabel` at sample time;
+* :mod:`~torchrl_gofar.online.learner`: normaliser, actor and critic,
+  :class:`HERDDPGLoss` (TorchRL's ``DDPGLoss`` with the target clamp of
+  :func:`return_bounds` and HER's action penalty), ``SoftUpdate`` and Adam;
+* :mod:`~torchrl_gofar.online.policy`: :class:`HERExploration` and the
+  ``normaliser -> actor`` policy;
+* :mod:`~torchrl_gofar.online.checkpoint`: checkpoints, :func:`load_her_policy`
+  and :class:`HERPolicyFactory`;
+* :mod:`~torchrl_gofar.online.config`: :class:`DDPGHERSettings`, the loop's
+  settings;
+* :mod:`~torchrl_gofar.online.loop`: :func:`train_ddpg_her`, the loop.
+
+:mod:`torchrl_gofar.online_her` re-exports all of it under its former names.
+See ``docs/online_her.md``.
+"""
+
+from torchrl_gofar.objectives.ddpg_her import ClampedTD0Estimator, HERDDPGLoss
+from torchrl_gofar.online.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    HERPolicyFactory,
+    best_checkpoint_path,
+    load_her_checkpoint,
+    load_her_policy,
+    save_her_checkpoint,
+)
+from torchrl_gofar.online.config import DDPGHERSettings
+from torchrl_gofar.online.episode_buffer import EpisodeReplayBuffer
+from torchrl_gofar.online.learner import HERLearner, return_bounds
+from torchrl_gofar.online.loop import train_ddpg_her, train_from_settings
+from torchrl_gofar.online.policy import HERExploration, make_her_policy
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "ClampedTD0Estimator",
+    "DDPGHERSettings",
+    "EpisodeReplayBuffer",
+    "HERDDPGLoss",
+    "HERExploration",
+    "HERLearner",
+    "HERPolicyFactory",
+    "best_checkpoint_path",
+    "load_her_checkpoint",
+    "load_her_policy",
+    "make_her_policy",
+    "return_bounds",
+    "save_her_checkpoint",
+    "train_ddpg_her",
+    "train_from_settings",
+]
