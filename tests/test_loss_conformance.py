@@ -18,6 +18,8 @@ from tensordict import TensorDict
 from torchrl_gofar.training import Trainer, available_algorithms
 
 ALGORITHMS = available_algorithms()
+#: each method's built OfflineAlgorithm (and task), filled by the ``built`` fixture
+_BUILT: dict[str, tuple] = {}
 
 
 def _config(cache, run_dir, algorithm):
@@ -43,6 +45,7 @@ def built(request, cache, tmp_path_factory):
     torch.manual_seed(0)
     batch = trainer.stepper.sample().clone()
     algo = trainer.algorithm
+    _BUILT[name] = (algo, trainer.task)
     yield name, algo.loss, batch, getattr(algo, "discriminator_loss", None)
     trainer.close()
     trainer._unlock()
@@ -182,3 +185,116 @@ def test_compiles_without_graph_breaks(built):
         f"{name}: {explanation.graph_break_count} graph breaks: "
         + "; ".join(str(b.reason)[:120] for b in explanation.break_reasons[:4])
     )
+
+
+#: TorchRL 0.14.1's own losses: ``convert_to_functional(expand_dim=num_qvalue_nets)``
+#: resamples the expanded critics with ``.item()`` (no meta build) and their forwards
+#: read ``.data`` (not allowed under ``torch.vmap``)
+TORCHRL_FUNCTIONAL_GAPS = {"iql", "cql"}
+
+
+def test_builds_on_the_meta_device_and_materializes(built):
+    """Shapes without storage; materialize() with the real build's state equals it."""
+    name, loss, batch, _ = built
+    from torchrl_gofar.networks import InputNormalizer
+    from torchrl_gofar.training import build_algorithm
+
+    algo, task = _BUILT[name]
+    if name in TORCHRL_FUNCTIONAL_GAPS:
+        pytest.xfail("TorchRL 0.14.1: convert_to_functional(expand_dim=...) calls .item()")
+    with torch.device("meta"):
+        norms = (InputNormalizer(task.obs_dim), InputNormalizer(task.goal_dim))
+        meta = build_algorithm(name, task, norms, algo._build_spec[2])
+    assert meta.is_meta and not algo.is_meta
+    assert all(t.is_meta for t in meta.state_dict().values())
+    shapes = {k: v.shape for k, v in algo.state_dict().items()}
+    assert {k: v.shape for k, v in meta.state_dict().items()} == shapes
+    real = meta.materialize("cpu", algo.state_dict())
+    assert not real.is_meta
+    assert (real.target_updater is None) == (algo.target_updater is None)
+    expected = _losses(_call(loss, batch))
+    for key, value in _losses(_call(real.loss, batch)).items():
+        torch.testing.assert_close(value, expected[key], msg=f"{name}.{key}")
+    with pytest.raises(ValueError, match="meta device"):
+        real.materialize()
+
+
+def _stacked_check(name, loss, batch, randomness="different"):
+    from torchrl_gofar.objectives import StackedLoss
+
+    other = copy.deepcopy(loss)
+    torch.manual_seed(99)
+    other.reset_parameters_recursive()
+    members = [loss, other]
+    stacked = StackedLoss(members, randomness=randomness)
+    torch.manual_seed(0)  # with "same", the members draw what a separate call draws
+    out = stacked(batch.clone())
+    total = sum(v.sum() for k, v in out.items() if k.startswith("loss_"))
+    total.backward()
+    for k, member in enumerate(members):
+        member = copy.deepcopy(member)
+        separate = _losses(_call(member, batch))
+        assert set(separate) <= set(out.keys())
+        for key, value in separate.items():
+            assert out[key].shape == (2, *value.shape)
+            if name not in RANDOM_DRAWS:
+                torch.testing.assert_close(out[key][k], value, rtol=1e-4, atol=1e-5, msg=key)
+        if name in RANDOM_DRAWS:
+            continue
+        member.zero_grad()
+        sum(separate.values()).backward()
+        for set_name in stacked.names:
+            grads = stacked.params.get(set_name)
+            for key, p in getattr(member, set_name).items(True, True):
+                if isinstance(p, torch.nn.Parameter) and p.grad is not None:
+                    torch.testing.assert_close(
+                        grads.get(key).grad[k], p.grad, rtol=1e-4, atol=1e-6, msg=str(key)
+                    )
+    # member() gives an ordinary loss back; soft_update is SoftUpdate's lerp
+    back = stacked.member(1)
+    for key, value in _losses(_call(back, batch)).items():
+        if name not in RANDOM_DRAWS:
+            torch.testing.assert_close(value, _losses(_call(other, batch))[key])
+    targets = [n for n in stacked.names if n.startswith("target_")]
+    if targets:
+        before = stacked.params.get(targets[0]).clone()
+        stacked.soft_update(0.25)
+        online = stacked.params.get(targets[0][len("target_") :])
+        torch.testing.assert_close(
+            stacked.params.get(targets[0]).data, (before * 0.75 + online.data * 0.25)
+        )
+
+
+def test_k_stacked_parameter_sets_equal_separate_losses(built):
+    """Two members in one vmapped loss: each member's losses and gradients are its own."""
+    name, loss, batch, disc = built
+    if name in TORCHRL_FUNCTIONAL_GAPS:
+        from torchrl_gofar.objectives import StackedLoss
+
+        # refused with one clear error: IQL reads .data in forward (not allowed under
+        # vmap), CQL also holds a parameter (log_alpha) outside its functional sets
+        with pytest.raises((RuntimeError, ValueError), match="under torch.vmap|outside"):
+            StackedLoss([loss, copy.deepcopy(loss)])(batch.clone())
+        pytest.xfail("TorchRL 0.14.1's IQL / CQL cannot be stacked (refused clearly)")
+    _stacked_check(name, copy.deepcopy(loss), batch)
+    if disc is not None:
+        # the gradient penalty's interpolates are random: "same" draws the separate call's
+        _stacked_check(f"{name}/discriminator", copy.deepcopy(disc), batch, randomness="same")
+
+
+def test_stacked_loss_refuses_mixed_or_unstackable_losses(built):
+    name, loss, batch, disc = built
+    from torchrl_gofar.objectives import StackedLoss
+
+    with pytest.raises(ValueError, match="at least one"):
+        StackedLoss([])
+    if disc is not None:
+        with pytest.raises(ValueError, match="one class"):
+            StackedLoss([loss, disc])
+    if name == "cql":  # log_alpha lies outside its functional sets
+        with pytest.raises(ValueError, match="outside its functional sets"):
+            StackedLoss([loss, loss])
+        return
+    stacked = StackedLoss([loss, loss], shared_batch=False)
+    with pytest.raises(ValueError, match="leading member dimension"):
+        stacked(batch.clone())

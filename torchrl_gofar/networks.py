@@ -474,7 +474,7 @@ def make_actor(
         goal_normalizer=goal_normalizer,
     )
     module = TensorDictModule(
-        _ParamHead(body, NormalParamExtractor()), in_keys=in_keys, out_keys=["loc", "scale"]
+        _ParamHead(body, _normal_param_extractor()), in_keys=in_keys, out_keys=["loc", "scale"]
     )
     return ProbabilisticActor(
         module,
@@ -484,6 +484,13 @@ def make_actor(
         distribution_kwargs={"low": -float(max_action), "high": float(max_action)},
         return_log_prob=return_log_prob,
     )
+
+
+def _normal_param_extractor() -> NormalParamExtractor:
+    # its scale mapping computes a float bias with .item() at construction, which a
+    # tensor on the meta device cannot give; it holds no parameter, so build it on CPU
+    with torch.device("cpu"):
+        return NormalParamExtractor()
 
 
 class _ParamHead(nn.Module):

@@ -40,3 +40,8 @@ from torchrl_gofar.objectives.variants import (  # noqa: E402
 from torchrl_gofar.objectives.wgcsl import WGCSLLoss  # noqa: E402
 
 __all__ += ["GCSLLoss", "WGCSLLoss", "GOFAR_VARIANTS", "gofar_variant", "make_gofar_variant_loss"]
+
+# K stacked parameter sets of any loss (ensembles over seeds or critics)
+from torchrl_gofar.objectives.stacked import StackedLoss  # noqa: E402
+
+__all__ += ["StackedLoss"]

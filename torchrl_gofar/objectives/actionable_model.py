@@ -270,7 +270,9 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         self.generator = generator
         self.register_buffer("action_low", torch.as_tensor(action_low, dtype=torch.float32))
         self.register_buffer("action_high", torch.as_tensor(action_high, dtype=torch.float32))
-        if bool((self.action_low > self.action_high).any()):
+        # a build on the meta device has no values to compare
+        on_meta = self.action_low.is_meta or self.action_high.is_meta
+        if not on_meta and bool((self.action_low > self.action_high).any()):
             raise ValueError("action_low must not exceed action_high.")
 
         self.convert_to_functional(

@@ -59,6 +59,11 @@ def discriminator_bce(logits_positive: Tensor, logits_negative: Tensor) -> Tenso
     )
 
 
+def _inside_functorch() -> bool:
+    """Whether this runs inside a torch.func transform (e.g. StackedLoss's vmap)."""
+    return torch._C._functorch.peek_interpreter_stack() is not None
+
+
 def gradient_penalty(input_grad: Tensor, target: float = 1.0) -> Tensor:
     """Per-pair ``(||grad|| - target)^2`` (``||grad||^2`` for target 0) of ``[..., d]`` gradients."""
     if target == 0.0:
@@ -462,10 +467,11 @@ class GoalDiscriminatorLoss(LossModule):
                 self.discriminator_network, inputs, logits_key, n, hint
             ).sum()
 
-        if torch.compiler.is_compiling():
+        if torch.compiler.is_compiling() or _inside_functorch():
             # torch.func.grad: the input-gradient is an ordinary differentiable
             # function of the parameters, which torch.compile can trace
             # (aot_autograd does not support double backward through a graph)
+            # and torch.vmap can batch (StackedLoss; autograd.grad cannot run there)
             grads = torch.func.grad(summed_logits, argnums=(0, 1))(x_ag, goal)
         else:
             # eager: autograd.grad(create_graph=True) is ~30% faster on CPU

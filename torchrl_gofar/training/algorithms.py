@@ -16,6 +16,7 @@ them with their sources.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -28,7 +29,13 @@ from torch import Tensor, nn
 from torchrl.objectives import LossModule, SoftUpdate
 
 from torchrl_gofar.envs.registry import GoalTask
-from torchrl_gofar.networks import make_actor, make_qvalue, make_value, xavier_init_
+from torchrl_gofar.networks import (
+    InputNormalizer,
+    make_actor,
+    make_qvalue,
+    make_value,
+    xavier_init_,
+)
 
 __all__ = [
     "ALGORITHMS",
@@ -136,9 +143,64 @@ class OfflineAlgorithm(nn.Module):
             if discriminator_loss is not None
             else None
         )
-        self.target_updater = SoftUpdate(loss, tau=target_tau) if target_tau is not None else None
+        self._target_tau = target_tau
+        self._build_spec: tuple[str, GoalTask, dict] | None = None  # set by build_algorithm
+        self.target_updater: SoftUpdate | None = None
+        # TorchRL's SoftUpdate reads the parameters' storages when built, which a
+        # build on the meta device has not got: there it comes with materialize()
+        if target_tau is not None and not self.is_meta:
+            self.target_updater = SoftUpdate(loss, tau=target_tau)
         self.target_update_every = int(target_update_every)
         self.set_lr_schedule("constant")
+
+    @property
+    def is_meta(self) -> bool:
+        """Whether the method was built on the ``meta`` device (shapes only, no storage)."""
+        return any(t.is_meta for t in itertools.chain(self.parameters(), self.buffers()))
+
+    def materialize(
+        self, device: torch.device | str = "cpu", state_dict: Mapping[str, Tensor] | None = None
+    ) -> OfflineAlgorithm:
+        """The same method, built again on ``device``, from a build on the ``meta`` device.
+
+        A meta build has every shape and no storage (to count parameters or plan
+        memory before allocating). This builds the method again from the same
+        name, task and hyper-parameters with fresh (identity) normalisers and,
+        with ``state_dict`` (e.g. a checkpoint's ``"algorithm"`` entry), loads
+        it. A new object: TorchRL's functional parameters cannot be moved off
+        ``meta`` in place (``to_empty`` fails inside ``TensorDictParams``, and
+        the policy and the loss would stop sharing storage).
+
+        Examples:
+            >>> import torch
+            >>> from torchrl_gofar.envs import get_task
+            >>> from torchrl_gofar.networks import InputNormalizer
+            >>> from torchrl_gofar.training import build_algorithm
+            >>> task = get_task("FetchReach")
+            >>> with torch.device("meta"):
+            ...     norms = (InputNormalizer(task.obs_dim), InputNormalizer(task.goal_dim))
+            ...     algo = build_algorithm("gofar", task, norms, {"hidden": [32]})
+            >>> algo.is_meta, algo.target_updater is None
+            (True, True)
+            >>> real = algo.materialize("cpu")
+            >>> real.is_meta, real.target_updater is not None
+            (False, True)
+        """
+        if not self.is_meta:
+            raise ValueError("materialize() is for a method built on the meta device.")
+        if self._build_spec is None:
+            raise ValueError("materialize() needs a method made by build_algorithm().")
+        name, task, params = self._build_spec
+        norms = {m.dim: m for m in self.modules() if isinstance(m, InputNormalizer)}
+        with torch.device(device):
+            normalizers = tuple(
+                InputNormalizer(dim, clip=norms[dim].clip, eps=norms[dim].eps)
+                for dim in (task.obs_dim, task.goal_dim)
+            )
+            algo = build_algorithm(name, task, normalizers, params)
+        if state_dict is not None:
+            algo.load_state_dict(state_dict)
+        return algo
 
     # ------------------------------------------------------------------ schedule
     def _optimizers(self) -> list[torch.optim.Optimizer]:
@@ -740,7 +802,9 @@ def build_algorithm(
         0.2
     """
     resolved = resolve_params(name, task.name, params)
-    return ALGORITHMS[name].builder(task, normalizers, resolved)
+    algo = ALGORITHMS[name].builder(task, normalizers, resolved)
+    algo._build_spec = (name, task, resolved)  # what materialize() builds again
+    return algo
 
 
 def display_name(name: str) -> str:
