@@ -221,6 +221,7 @@ def test_docs_example_registers_a_working_divergence():
         added = set(_REGISTRY) - before
         assert "triangular" in added
         div = get_divergence("triangular")
+        assert namespace["report"].ok  # the docs' check_divergence call
         for y in _interior_grid(div).tolist():
             value, argmax = _numeric_conjugate(div, y)
             y_t = torch.tensor(y, dtype=torch.float64)
@@ -229,6 +230,45 @@ def test_docs_example_registers_a_working_divergence():
     finally:
         for key in set(_REGISTRY) - before:
             del _REGISTRY[key]
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_check_divergence_passes_every_builtin_and_agrees_with_scipy(name):
+    from torchrl_gofar.divergence_checks import numeric_conjugate
+    from torchrl_gofar.divergences import check_divergence
+
+    report = check_divergence(name)
+    assert report.ok and report.failures == []
+    div = get_divergence(name)
+    y = _interior_grid(div, 9)
+    value, argmax = numeric_conjugate(div, y)  # the helper's own search against SciPy's
+    for yi, v, a in zip(y.tolist(), value.tolist(), argmax.tolist(), strict=True):
+        ref_value, ref_argmax = _numeric_conjugate(div, yi)
+        assert v == pytest.approx(ref_value, abs=1e-6) and a == pytest.approx(ref_argmax, abs=1e-4)
+
+
+def test_check_divergence_catches_wrong_math_and_reports_flat_conjugates():
+    from torchrl_gofar.divergences import DivergenceCheckError, check_divergence
+
+    class WrongSlope(Chi2):  # f*' off by 10%: not the derivative, not the maximiser
+        def _f_star_prime(self, y):
+            return super()._f_star_prime(y) * 1.1
+
+    class NotConvex(KL):  # f*(y) + sin(y): the conjugate is wrong and not convex
+        def _f_star(self, y):
+            return super()._f_star(y) + torch.sin(3 * y)
+
+    with pytest.raises(DivergenceCheckError, match="not the derivative"):
+        check_divergence(WrongSlope())
+    report = check_divergence(NotConvex(normalized=False), raise_on_failure=False)
+    assert not report.ok and any("numeric sup" in f for f in report.failures)
+    assert any("not convex" in f for f in report.failures)
+    # the exact chi^2 gives zero weight to every residual below -1: 3/7 of [-4, 3]
+    chi2 = check_divergence("chi2")
+    assert chi2.zero_weight_fraction == pytest.approx(3 / 7, abs=0.01)
+    assert -1.05 < chi2.flat_below <= -1.0
+    assert check_divergence("kl").flat_below is None
+    assert not check_divergence("chi2_paper", raise_on_failure=False).ok
 
 
 def test_a_divergence_from_the_users_own_module_reaches_the_recipe(tmp_path, monkeypatch):

@@ -55,6 +55,9 @@ __all__ = [
     "register_divergence",
     "get_divergence",
     "available_divergences",
+    "check_divergence",
+    "DivergenceCheck",
+    "DivergenceCheckError",
 ]
 
 
@@ -466,3 +469,12 @@ class NeymanChi2(FDivergence):
 
     def _f_star_prime_inverse(self, ratio: float) -> float:
         return 1.0 - 1.0 / ratio**2
+
+
+# the checks every built-in passes, for a user's own divergence (imported last: the
+# checks module builds on the classes above)
+from torchrl_gofar.divergence_checks import (  # noqa: E402
+    DivergenceCheck,
+    DivergenceCheckError,
+    check_divergence,
+)
