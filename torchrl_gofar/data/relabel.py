@@ -12,16 +12,19 @@ For a transition at step ``t`` of an episode of length ``T`` (steps
 ``0..T-1``; the achieved goal of transition ``j``'s next state is
 ``ag_{j+1}``), a relabeled goal is ``ag_{j+1}`` with
 
-======== ============================ =================================
-strategy ``j``                           goal offset ``j + 1 - t``
-======== ============================ =================================
-future   uniform in ``{t, ..., T-1}``    ``1 .. T - t`` (the public GoFAR /
+========= =============================== ==================================
+strategy  ``j``                           goal offset ``j + 1 - t``
+========= =============================== ==================================
+future    uniform in ``{t, ..., T-1}``    ``1 .. T - t`` (the public GoFAR /
                                           WGCSL "future": steps t+1..T)
-final    ``T - 1``                        ``T - t``
-episode  uniform in ``{0, ..., T-1}``    ``1 - t .. T - t`` (may be <= 0)
-random   any transition of the dataset   ``-1`` (not in this episode)
-current  (the goal is kept)              ``-1``
-======== ============================ =================================
+final     ``T - 1``                       ``T - t``
+episode   uniform in ``{0, ..., T-1}``    ``1 - t .. T - t`` (may be <= 0)
+random    any transition of the dataset   ``-1`` (not in this episode)
+current   (the goal is kept)              ``-1``
+geometric ``min(t + k, T) - 1``, with     ``min(k, T - t)``: OGBench's
+          ``k ~ Geometric(1 - discount)`` ``value_geom_sample`` (truncated
+          on ``{1, 2, ...}``              geometric, mass piled on ``T - t``)
+========= =============================== ==================================
 
 Differences from :class:`torchrl.data.HERReplayBuffer`: its "future" goal is
 the *current*-state achieved goal at a step in ``[t, end]`` (offset 0
@@ -32,7 +35,9 @@ and it is a buffer class rather than a transform for any buffer.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDictBase
@@ -40,11 +45,17 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.envs.transforms import Transform
 
+if TYPE_CHECKING:
+    from torchrl.data import ReplayBuffer, TensorStorage
+
+    from torchrl_gofar.envs.registry import GoalTask
+
 __all__ = ["HindsightRelabel", "STRATEGIES"]
 
-#: goal sources, in the order of the mixture probabilities
-STRATEGIES = ("current", "future", "final", "episode", "random")
-_CURRENT, _FUTURE, _FINAL, _EPISODE, _RANDOM = range(5)
+#: goal sources, in the order of the mixture probabilities (``goal_source`` indexes
+#: it; new sources are appended, so the indices of the others never change)
+STRATEGIES = ("current", "future", "final", "episode", "random", "geometric")
+_CURRENT, _FUTURE, _FINAL, _EPISODE, _RANDOM, _GEOMETRIC = range(6)
 
 GoalFn = Callable[[Tensor, Tensor], Tensor]
 
@@ -104,14 +115,28 @@ class HindsightRelabel(Transform):
 
     Keyword Args:
         strategy: ``"future"`` (default), ``"final"``, ``"episode"``,
-            ``"random"``, or a mixture ``{"current": p0, "future": p1,
-            "random": p2, ...}`` of goal sources summing to one (e.g.
-            OGBench's value-goal sampling).
+            ``"random"``, ``"geometric"``, or a mixture ``{"current": p0,
+            "geometric": p1, "random": p2, ...}`` of goal sources summing to
+            one (e.g. OGBench's value-goal sampler, ``{"current": 0.2,
+            "geometric": 0.5, "random": 0.3}`` with ``geometric_discount`` the
+            task's discount; see ``docs/relabeling.md`` for how its "current"
+            differs).
         relabel_ratio: with a single strategy, the probability of relabeling
             a transition (else its goal is kept). Defaults to 1.
+        geometric_discount: the discount ``gamma`` of the ``"geometric"``
+            source, whose offsets ``k ~ Geometric(1 - gamma)`` on ``{1, 2,
+            ...}`` (mean ``1 / (1 - gamma)``) are clipped to the episode's
+            end; in ``(0, 1)``, default 0.99. Unused by the other sources.
         terminate_on_success: set ``terminated`` (and ``done``) to the
             recomputed success (for tasks whose episodes end at the goal).
-        generator: optional ``torch.Generator`` for reproducible sampling.
+        generator: optional ``torch.Generator`` for reproducible sampling
+            (on the device the transform relabels on).
+
+    The storage columns and the episode index are registered as
+    **non-persistent buffers**: ``.to(device)`` moves them with the transform,
+    but ``state_dict()`` leaves them out, as it would otherwise hold a copy of
+    the dataset's goal column; they are rebuilt from the data
+    (:meth:`from_dataset`, :meth:`from_replay_buffer`, :meth:`set_index`).
 
     Examples:
         >>> import torch
@@ -135,7 +160,7 @@ class HindsightRelabel(Transform):
         ... }, [2])
         >>> out = relabel(batch)
         >>> out["desired_goal"].squeeze(-1), out["goal_offset"], out["next", "reward"].squeeze(-1)
-        (tensor([2., 4.]), tensor([3, 1]), tensor([-1., 0.]))
+        (tensor([2., 4.]), tensor([3, 1]), tensor([-1.,  0.]))
     """
 
     def __init__(
@@ -150,6 +175,7 @@ class HindsightRelabel(Transform):
         *,
         strategy: str | Mapping[str, float] = "future",
         relabel_ratio: float | None = None,
+        geometric_discount: float = 0.99,
         terminate_on_success: bool = False,
         generator: torch.Generator | None = None,
         episode_key: NestedKey = "episode",
@@ -184,6 +210,14 @@ class HindsightRelabel(Transform):
         self.reward_fn = reward_fn
         self.success_fn = success_fn
         self.probs = _strategy_probs(strategy, relabel_ratio)
+        discount = float(geometric_discount)
+        if not 0.0 < discount < 1.0:
+            raise ValueError(f"geometric_discount must lie in (0, 1), got {geometric_discount}.")
+        self.geometric_discount = discount
+        # a Python constant: mixtures without "geometric" never draw its uniforms,
+        # so their random streams (and seeded batches) are those of earlier versions
+        self._geometric = bool(self.probs[_GEOMETRIC] > 0)
+        self._log_discount = math.log(discount)
         cum = torch.cumsum(self.probs, 0)
         # every u in [0, 1) must land in a source with positive probability,
         # whatever the rounding of the cumulative sum
@@ -229,6 +263,67 @@ class HindsightRelabel(Transform):
             **kwargs,
         )
 
+    @classmethod
+    def from_replay_buffer(
+        cls,
+        buffer: ReplayBuffer | TensorStorage,
+        task: str | GoalTask,
+        **kwargs: Any,
+    ) -> HindsightRelabel:
+        """Build from a TorchRL replay buffer (or its storage) holding an episodic dataset.
+
+        ``buffer``: a :class:`~torchrl.data.ReplayBuffer` whose storage is a
+        :class:`~torchrl.data.TensorStorage` (e.g. ``LazyTensorStorage``,
+        ``LazyMemmapStorage``, or ``dataset.to_replay_buffer(...)``'s), or
+        that storage itself. Its filled rows must hold whole episodes in
+        order, as :class:`~torchrl_gofar.data.EpisodicDataset` lays them out:
+        an int ``episode`` column numbering them ``0, 1, ...`` and a ``step``
+        column ``0 .. T-1`` within each (a ring buffer that has overwritten
+        its first rows does not qualify: use :meth:`set_index` for that).
+
+        The transform keeps a reference to the storage's
+        ``("next", "achieved_goal")`` column (no copy: rows written later are
+        seen once :meth:`set_index` admits them) and relabels on that
+        column's device, the storage's. ``task`` gives ``reward_fn`` /
+        ``success_fn``; ``kwargs`` go to the constructor. Building the index
+        reads the ``episode`` / ``step`` columns once (one host sync, here
+        only). Raises ``ValueError`` for an empty storage or another layout.
+        """
+        from torchrl.data import TensorStorage
+
+        from torchrl_gofar.envs.registry import get_task
+
+        storage = getattr(buffer, "storage", buffer)
+        if not isinstance(storage, TensorStorage):
+            raise ValueError(
+                f"{type(storage).__name__} is not a TensorStorage (e.g. LazyTensorStorage, "
+                "LazyMemmapStorage, or dataset.to_replay_buffer()'s)."
+            )
+        num_rows = len(storage)
+        if num_rows == 0:
+            raise ValueError("the replay buffer's storage is empty.")
+        table = storage._storage
+        if not isinstance(table, TensorDictBase):
+            raise ValueError(f"the storage must hold a TensorDict, got {type(table).__name__}.")
+        if table.batch_dims != 1:
+            raise ValueError(f"the storage must be 1-D, got batch size {list(table.batch_size)}.")
+        filled = table[:num_rows]
+        start, length = _episode_index(filled.get("episode", None), filled.get("step", None))
+        task = get_task(task)
+        relabel = cls(
+            # the whole column (a reference); "random" goals come from the filled rows
+            next_achieved_goal=table.get(("next", "achieved_goal")),
+            episode_start=start,
+            episode_length=length,
+            initial_observation=filled.get("observation")[start],
+            initial_achieved_goal=filled.get("achieved_goal")[start],
+            reward_fn=task.reward_fn,
+            success_fn=task.success_fn,
+            **kwargs,
+        )
+        relabel._num_rows = num_rows
+        return relabel
+
     def set_index(
         self,
         episode_start: Tensor,
@@ -256,8 +351,11 @@ class HindsightRelabel(Transform):
         new goal (meaningless where ``source`` is ``current``), ``source`` the
         index into :data:`STRATEGIES` and ``offset`` the goal offset. It draws
         two uniform tensors of ``episode``'s shape from the generator, in a
-        fixed order, so the trainer's fast path
-        (:mod:`torchrl_gofar.training.fast`) relabels exactly as :meth:`forward`.
+        fixed order (the source, then the position), and a third one after
+        them only when the mixture gives ``"geometric"`` a positive
+        probability, so the trainer's fast path
+        (:mod:`torchrl_gofar.training.fast`) relabels exactly as :meth:`forward`
+        and a mixture without ``"geometric"`` draws what it always drew.
         """
         shape = episode.shape
         device = episode.device
@@ -273,14 +371,30 @@ class HindsightRelabel(Transform):
         j = torch.where(
             source == _FINAL, length - 1, torch.where(source == _EPISODE, anywhere, future)
         )
+        in_episode = (source == _FUTURE) | (source == _FINAL) | (source == _EPISODE)
+        if self._geometric:  # its uniform comes last: the other sources' draws are unchanged
+            geometric = source == _GEOMETRIC
+            j = torch.where(geometric, self._geometric_step(step, length), j)
+            in_episode = in_episode | geometric
         row = torch.where(
             source == _RANDOM,
             (u * self._num_rows).long().clamp(max=self._num_rows - 1),
             start + j,
         )
-        in_episode = (source == _FUTURE) | (source == _FINAL) | (source == _EPISODE)
         offset = torch.where(in_episode, j + 1 - step, torch.full_like(step, -1))
         return row, source, offset
+
+    def _geometric_step(self, step: Tensor, length: Tensor) -> Tensor:
+        """``t + min(k, T - t) - 1`` with ``k ~ Geometric(1 - gamma)`` on ``{1, 2, ...}``.
+
+        Inverse CDF: ``P(k > n) = gamma ** n``, so ``k = 1 + floor(log(1 - u) /
+        log(gamma))`` for ``u`` uniform in ``[0, 1)`` (``1 - u`` in ``(0, 1]``:
+        the log is finite). One uniform per sample, drawn after the others.
+        """
+        u = self._rand(step.shape, step.device)
+        # clamp before the cast (a tiny 1 - u with gamma near 1 is a huge float)
+        k = (torch.log1p(-u) / self._log_discount).floor().clamp(max=2.0**31).long() + 1
+        return step + torch.minimum(k, length - step) - 1
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         episode = tensordict.get(self.episode_key, None)
@@ -340,9 +454,30 @@ class HindsightRelabel(Transform):
         mix = {n: round(float(p), 4) for n, p in zip(STRATEGIES, self.probs, strict=True) if p > 0}
         return (
             f"{type(self).__name__}(strategy={mix}, episodes={self.episode_start.numel()}, "
-            f"rows={self._num_rows}, terminate_on_success={self.terminate_on_success})"
+            f"rows={self._num_rows}, terminate_on_success={self.terminate_on_success}"
+            + (f", geometric_discount={self.geometric_discount}" if self._geometric else "")
+            + ")"
         )
 
 
 def _as_tuple(key: NestedKey) -> tuple[str, ...]:
     return key if isinstance(key, tuple) else (key,)
+
+
+def _episode_index(episode: Tensor | None, step: Tensor | None) -> tuple[Tensor, Tensor]:
+    """``(episode_start, episode_length)`` of rows holding episodes ``0, 1, ...`` in order."""
+    if episode is None or step is None:
+        raise ValueError(
+            "the storage needs the 'episode' and 'step' columns of an episodic dataset."
+        )
+    episode, step = episode.reshape(-1).long(), step.reshape(-1).long()
+    ids, length = torch.unique_consecutive(episode, return_counts=True)
+    start = torch.cumsum(length, 0) - length
+    rows = torch.arange(episode.numel(), device=episode.device)
+    in_order = torch.equal(ids, torch.arange(ids.numel(), device=ids.device))
+    if not in_order or not torch.equal(step, rows - torch.repeat_interleave(start, length)):
+        raise ValueError(
+            "the storage's rows are not whole episodes 0, 1, ... in order with steps 0..T-1 "
+            "(the EpisodicDataset layout); build the index yourself and use set_index()."
+        )
+    return start, length
