@@ -6,6 +6,7 @@ import collections
 import json
 import os
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,6 +190,21 @@ def test_gofar_pickle_bad_content(task, tmp_path):
 
 # --------------------------------------------------------------------------- Minari
 
+try:
+    import minari as _minari_pkg
+except ImportError:  # the h5py fallback is tested either way
+    _minari_pkg = None
+
+needs_minari = pytest.mark.skipif(_minari_pkg is None, reason="the minari package is not installed")
+# every reader load_minari has here: the h5py fallback, and minari's when installed
+READERS = ["h5py", pytest.param("minari", marks=needs_minari)]
+
+
+def _box(n, dtype="float64"):
+    """A gymnasium Box of ``n`` floats as Minari serialises it in metadata.json."""
+    inf = float("inf")
+    return {"type": "Box", "dtype": dtype, "shape": [n], "low": [-inf] * n, "high": [inf] * n}
+
 
 def _write_minari(root, lengths, *, terminate_last=None, seed=0, dict_obs=True, total=None):
     h5py = pytest.importorskip("h5py")
@@ -231,16 +247,28 @@ def _write_minari(root, lengths, *, terminate_last=None, seed=0, dict_obs=True, 
         "total_steps": int(sum(lengths)),
         "data_format": "hdf5",
         "algorithm_name": "scripted",
-        "observation_space": "{}",
+        "minari_version": "0.5.4",
+        "observation_space": json.dumps(
+            {
+                "type": "Dict",
+                "subspaces": {"observation": _box(OBS), "achieved_goal": _box(GOAL)}
+                | {"desired_goal": _box(GOAL)},
+            }
+            if dict_obs
+            else _box(OBS)
+        ),
+        "action_space": json.dumps(_box(ACT)),
     }
     (data / "metadata.json").write_text(json.dumps(meta))
     return episodes
 
 
-def test_minari_load(task, tmp_path):
+@pytest.mark.parametrize("reader", READERS)
+def test_minari_load(task, tmp_path, reader):
     lengths = [3, 1, 4, 2, 5, 2, 3, 1, 2, 3, 4, 2]  # 12 episodes: episode_10 sorts after _9
     eps = _write_minari(tmp_path / "toy", lengths, terminate_last=10)
-    ds = load_minari(tmp_path / "toy", task)
+    ds = load_minari(tmp_path / "toy", task, reader=reader)
+    assert ds.metadata["source"]["reader"].split()[0] == reader
     assert ds.episode_length.tolist() == lengths
     for i in (0, 9, 10, 11):
         part = ds.episode(i)
@@ -259,20 +287,111 @@ def test_minari_load(task, tmp_path):
     assert torch.equal(ds.data["next", "reward"], expected)
     assert ds.metadata["policy"] == "scripted"
     assert ds.metadata["source"]["minari"]["dataset_id"] == "test/toy-v0"
-    file_rewards = load_minari(tmp_path / "toy" / "data", task, recompute_reward=False)
+    file_rewards = load_minari(
+        tmp_path / "toy" / "data", task, recompute_reward=False, reader=reader
+    )
     first = torch.tensor(eps[0]["rewards"], dtype=torch.float32)
     assert torch.equal(file_rewards.episode(0)["next", "reward"].reshape(-1), first)
 
 
-def test_minari_errors(task, tmp_path):
+@pytest.mark.parametrize("reader", READERS)
+def test_minari_errors(task, tmp_path, reader):
     _write_minari(tmp_path / "flat", [2, 3], dict_obs=False)
     with pytest.raises(DatasetError, match="must be a group"):
-        load_minari(tmp_path / "flat", task)
+        load_minari(tmp_path / "flat", task, reader=reader)
     _write_minari(tmp_path / "short", [2, 3], total=3)
     with pytest.raises(DatasetError, match="incomplete"):
-        load_minari(tmp_path / "short", task)
+        load_minari(tmp_path / "short", task, reader=reader)
     with pytest.raises(FileNotFoundError, match="no Minari dataset"):
-        load_minari(tmp_path / "nothing", task)
+        load_minari(tmp_path / "nothing", task, reader=reader)
+    with pytest.raises(ValueError, match="reader must be one of"):
+        load_minari(tmp_path / "short", task, reader="pandas")
+
+
+def test_minari_auto_reader_prefers_the_package(task, tmp_path):
+    _write_minari(tmp_path / "toy", [2, 3])
+    ds = load_minari(tmp_path / "toy", task)
+    expected = f"minari {_minari_pkg.__version__}" if _minari_pkg is not None else "h5py"
+    assert ds.metadata["source"]["reader"] == expected
+
+
+@needs_minari
+def test_minari_reader_refuses_what_the_package_would_do_unsafely(task, tmp_path):
+    _write_minari(tmp_path / "toy", [2, 3])
+    meta_path = tmp_path / "toy" / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    # without its spaces, minari would gym.make the env_spec the file names
+    meta.pop("action_space")
+    meta["env_spec"] = json.dumps({"id": "Evil-v0", "entry_point": "os:system"})
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="lacks 'action_space'"):
+        load_minari(tmp_path / "toy", task, reader="minari")
+    # a bare HDF5 file (no metadata.json beside it) is only for the h5py reader
+    bare = tmp_path / "bare.hdf5"
+    bare.write_bytes((tmp_path / "toy" / "data" / "main_data.hdf5").read_bytes())
+    with pytest.raises(DatasetError, match="reader='h5py'"):
+        load_minari(bare, task, reader="minari")
+    assert len(load_minari(bare, task, reader="h5py")) == 5
+
+
+@needs_minari
+@pytest.mark.filterwarnings("ignore::UserWarning")  # minari's notes on unset metadata
+def test_minari_dataset_made_by_the_minari_package(task, tmp_path, monkeypatch):
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    rng = np.random.default_rng(3)
+    space = gym.spaces.Dict(
+        {
+            "observation": gym.spaces.Box(-np.inf, np.inf, (OBS,), np.float64),
+            "achieved_goal": gym.spaces.Box(-np.inf, np.inf, (GOAL,), np.float64),
+            "desired_goal": gym.spaces.Box(-np.inf, np.inf, (GOAL,), np.float64),
+        }
+    )
+    lengths, buffers = [3, 5, 2], []
+    for n in lengths:
+        goal = np.repeat(rng.normal(size=(1, GOAL)), n + 1, 0)
+        buffers.append(
+            EpisodeBuffer(
+                observations={
+                    "observation": rng.normal(size=(n + 1, OBS)),
+                    "achieved_goal": rng.normal(size=(n + 1, GOAL)),
+                    "desired_goal": goal,
+                },
+                actions=rng.uniform(-1, 1, size=(n, ACT)).astype(np.float32),
+                rewards=list(rng.normal(size=n)),
+                terminations=[False] * n,
+                truncations=[False] * (n - 1) + [True],
+                infos={"success": np.zeros(n + 1, bool)},
+            )
+        )
+    made = _minari_pkg.create_dataset_from_buffers(
+        "test/tiny-v0",
+        buffers,
+        observation_space=space,
+        action_space=gym.spaces.Box(-1, 1, (ACT,), np.float32),
+        algorithm_name="random",
+    )
+    root = tmp_path / "minari" / "test" / "tiny-v0"
+    ds = load_minari(root, task, recompute_reward=False)
+    assert ds.metadata["source"]["reader"].startswith("minari ")
+    assert ds.metadata["source"]["minari"]["dataset_id"] == "test/tiny-v0"
+    assert ds.metadata["policy"] == "random"
+    assert ds.episode_length.tolist() == lengths
+    for i, episode in enumerate(made.iterate_episodes()):
+        part = ds.episode(i)
+        obs = episode.observations
+        assert torch.equal(part["observation"], torch.tensor(obs["observation"][:-1]).float())
+        assert torch.equal(
+            part["next", "achieved_goal"], torch.tensor(obs["achieved_goal"][1:]).float()
+        )
+        assert torch.equal(part["action"], torch.from_numpy(episode.actions))
+        rewards = torch.tensor(episode.rewards, dtype=torch.float32)
+        assert torch.equal(part["next", "reward"].reshape(-1), rewards)
+    # the h5py fallback reads the very same dataset
+    fallback = load_minari(root, task, recompute_reward=False, reader="h5py")
+    assert fallback.compute_checksum() == ds.compute_checksum()
 
 
 # --------------------------------------------------------------------------- OGBench
@@ -354,7 +473,55 @@ def test_ogbench_goal_fn_and_transitions_layout(task, full_state_task, tmp_path)
         load_ogbench_npz(tmp_path / "bad.npz", task)
 
 
-def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp_path):
+def test_ogbench_npz_is_parsed_by_ogbench_load_dataset(full_state_task, tmp_path, monkeypatch):
+    import ogbench.utils
+
+    lengths = [4, 2]
+    obs, actions, terminals = _ogbench_states(lengths)
+    states, rows = tmp_path / "states.npz", tmp_path / "rows.npz"
+    np.savez(states, observations=obs, actions=actions, terminals=terminals)
+    keep = terminals == 0
+    np.savez(
+        rows,
+        observations=obs[keep],
+        next_observations=obs[np.concatenate([[False], keep[:-1]])],
+        actions=actions[keep],
+        terminals=np.concatenate([terminals[1:], [1]])[keep],
+    )
+    calls, original = [], ogbench.utils.load_dataset
+
+    def recording(path, **kwargs):
+        calls.append((path, kwargs))
+        return original(path, **kwargs)
+
+    monkeypatch.setattr(ogbench.utils, "load_dataset", recording)
+    a = load_ogbench_npz(states, full_state_task)
+    b = load_ogbench_npz(rows, full_state_task)
+    assert [(Path(p).name, kw["compact_dataset"]) for p, kw in calls] == [
+        ("states.npz", False),  # its transitions are load_dataset's regular output
+        ("rows.npz", True),  # rows as stored; next_observations read beside it
+    ]
+    assert all(kw["ob_dtype"] == np.float32 and not kw["add_info"] for _, kw in calls)
+    assert a.episode_length.tolist() == lengths
+    assert a.compute_checksum() == b.compute_checksum()
+    # load_dataset's errors name the file
+    monkeypatch.setattr(
+        ogbench.utils, "load_dataset", lambda *a, **k: (_ for _ in ()).throw(ValueError("bad"))
+    )
+    with pytest.raises(DatasetError, match="states.npz: ogbench.utils.load_dataset cannot"):
+        load_ogbench_npz(states, full_state_task)
+
+
+def test_ogbench_shapes_are_checked_from_the_headers(full_state_task, tmp_path):
+    obs, actions, terminals = _ogbench_states([3, 2])
+    path = tmp_path / "col.npz"
+    np.savez(path, observations=obs, actions=actions, terminals=terminals[:, None])
+    with pytest.raises(DatasetError, match=r"must be \[M, obs\], \[M, act\], \[M\]"):
+        load_ogbench_npz(path, full_state_task)
+
+
+@pytest.mark.parametrize("reader", READERS)
+def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp_path, reader):
     import h5py
 
     secret = tmp_path / "secret.bin"
@@ -388,9 +555,14 @@ def test_minari_refuses_links_external_storage_and_huge_declared_sizes(task, tmp
             "actions", shape=(10**11, ACT), dtype="f8", chunks=(1024, ACT), compression="gzip"
         )
     cases["huge"] = "more than the file can hold"
+    # 4. infos (ignored by the h5py reader, read by minari's) are checked as well
+    _write_minari(tmp_path / "link_infos", [3])
+    with h5py.File(tmp_path / "link_infos" / "data" / "main_data.hdf5", "a") as f:
+        f["episode_0/infos/secret"] = h5py.ExternalLink(str(secret), "/x")
+    cases["link_infos"] = "infos/secret is an external link"
     for name, message in cases.items():
         with pytest.raises(DatasetError, match=message):
-            load_minari(tmp_path / name, task)
+            load_minari(tmp_path / name, task, reader=reader)
 
 
 # --------------------------------------------------------------------------- declared sizes, NaN
