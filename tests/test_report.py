@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from torchrl_gofar.training import paper_results, report
+from torchrl_gofar.training import paper_results
 from torchrl_gofar.training.report import (
     build_report,
     find_runs,
@@ -72,8 +72,14 @@ UNFINISHED_LAST = {"discounted_return": 16.0, "final_distance": 0.06, "success_r
 SHA = {"FetchReach": "a" * 64, "FetchPush": "b" * 64}
 
 
-def write_run(root, task, algorithm, seed, final, evals, *, updates=100, sha=None, where=None):
-    """A run directory as the training recipe writes it; ``final=None``: unfinished."""
+def write_run(
+    root, task, algorithm, seed, final, evals, *, updates=100, sha=None, where=None, **config_keys
+):
+    """A run directory as the training recipe writes it; ``final=None``: unfinished.
+
+    ``config_keys``: more ``config.yaml`` keys; ``algorithm_<key>`` ones go to
+    its ``algorithm`` section (``algorithm_divergence="kl"``).
+    """
     run = root / (where or f"{task}/{algorithm}/seed{seed}")
     run.mkdir(parents=True)
     config = {
@@ -81,7 +87,13 @@ def write_run(root, task, algorithm, seed, final, evals, *, updates=100, sha=Non
         "task": {"name": task, "gamma": 0.98},
         "seed": seed,
         "updates": updates,
+        "run_dir": str(run),  # differs between any two runs: never part of a label
     }
+    for key, value in config_keys.items():
+        if key.startswith("algorithm_"):
+            config["algorithm"][key.removeprefix("algorithm_")] = value
+        else:
+            config[key] = value
     (run / "config.yaml").write_text(yaml.safe_dump(config))
     with (run / "eval.csv").open("w", newline="") as f:
         writer = csv.writer(f)
@@ -159,7 +171,9 @@ def cell(mean, std, n, decimals):
 
 
 def test_docstring_examples():
-    for module in (report, paper_results):
+    from torchrl_gofar.training import report_tables, runs
+
+    for module in (runs, report_tables, paper_results):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0 and result.failed == 0
 
@@ -397,6 +411,144 @@ def test_duplicate_seed_error(runs_root):
     assert str(runs_root / "FetchReach" / "gofar" / "seed0") in str(info.value)
 
 
+def _divergence_runs(root, divergences=("chi2", "kl"), seeds=(0, 1)):
+    # GoFAR runs differing only in algorithm.divergence, each in its own tree, and a WGCSL run
+    for d, divergence in enumerate(divergences):
+        for seed in seeds:
+            final = {
+                "discounted_return": 20.0 + d + seed,
+                "final_distance": 0.1,
+                "success_rate": 0.5,
+            }
+            where = f"{divergence}/FetchReach/gofar/seed{seed}"
+            evals = finished_evals(final)
+            write_run(
+                root,
+                "FetchReach",
+                "gofar",
+                seed,
+                final,
+                evals,
+                where=where,
+                algorithm_divergence=divergence,
+            )
+    final = {"discounted_return": 10.0, "final_distance": 0.2, "success_rate": 0.4}
+    write_run(root, "FetchReach", "wgcsl", 0, final, finished_evals(final))
+
+
+def test_runs_differing_in_config_get_labels(tmp_path):
+    # two GoFAR runs of one task and seed that differ in algorithm.divergence: two methods
+    _divergence_runs(tmp_path)
+    runs = find_runs(tmp_path)
+    assert [(r.label, r.seed) for r in runs] == [
+        ("gofar [divergence=chi2]", 0),
+        ("gofar [divergence=chi2]", 1),
+        ("gofar [divergence=kl]", 0),
+        ("gofar [divergence=kl]", 1),
+        ("wgcsl", 0),
+    ]
+    summary = summarize(runs)
+    assert summary.algorithms == ("gofar [divergence=chi2]", "gofar [divergence=kl]", "wgcsl")
+    assert summary.cells[("FetchReach", "gofar [divergence=kl]")]["discounted_return"].mean == 21.5
+    assert summary.algorithm("gofar [divergence=kl]") == "gofar"
+
+    result = build_report(tmp_path, tmp_path / "out", quiet=True)
+    ret = section(result.markdown, "Discounted return")
+    ours, paper = tables(ret)[:2]
+    assert ours["Task"] == ["GoFAR [divergence=chi2]", "GoFAR [divergence=kl]", "WGCSL"]
+    assert ours["FetchReach"] == ["20.50 ± 0.71 (2)", "**21.50 ± 0.71 (2)**", "10.00 (1 seed)"]
+    assert ours["Average rank"] == ["2.00", "**1.00**", "3.00"]
+    assert paper["Task"] == ["GoFAR", "WGCSL"]  # the paper's columns: by algorithm, once each
+    listed = section(result.markdown, "Runs").splitlines()
+    assert "| FetchReach | GoFAR [divergence=kl] | 0, 1 |" in "\n".join(listed)
+    rows = list(csv.DictReader((tmp_path / "out" / "results.csv").open()))
+    assert sorted({r["algorithm"] for r in rows}) == [
+        "gofar [divergence=chi2]",
+        "gofar [divergence=kl]",
+        "wgcsl",
+    ]
+    assert (tmp_path / "out" / "curves_FetchReach.png").read_bytes()[:8] == PNG_MAGIC
+
+    # a key outside the algorithm section tells runs apart too, after the algorithm's keys
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    where = "cosine/FetchReach/gofar/seed0"
+    write_run(
+        tmp_path,
+        "FetchReach",
+        "gofar",
+        0,
+        final,
+        [],
+        where=where,
+        algorithm_divergence="kl",
+        lr_schedule="cosine",
+    )
+    labels = {r.label for r in find_runs(tmp_path)}
+    assert "gofar [divergence=kl, lr_schedule=cosine]" in labels
+    assert "gofar [divergence=chi2, lr_schedule=unset]" in labels
+
+
+def test_explicit_label(tmp_path):
+    # config.yaml's label wins: used verbatim, also where no other run clashes
+    _divergence_runs(tmp_path, divergences=("chi2",), seeds=(0,))
+    final = {"discounted_return": 25.0, "final_distance": 0.1, "success_rate": 0.5}
+    where = "kl/FetchReach/gofar/seed0"
+    write_run(
+        tmp_path,
+        "FetchReach",
+        "gofar",
+        0,
+        final,
+        [],
+        where=where,
+        algorithm_divergence="kl",
+        label="GoFAR, KL",
+    )
+    write_run(tmp_path, "FetchPush", "gcsl", 0, final, [], label="my GCSL")
+    summary = summarize(find_runs(tmp_path))
+    assert summary.algorithms == ("gofar", "GoFAR, KL", "wgcsl", "my GCSL")
+    md = format_markdown(summary)
+    ours, paper = tables(section(md, "Discounted return"))[:2]
+    assert ours["Task"] == ["GoFAR", "GoFAR, KL", "WGCSL", "my GCSL"]
+    assert ours["FetchReach"][:2] == ["20.00 (1 seed)", "**25.00 (1 seed)**"]
+    assert paper["Task"] == ["GoFAR", "WGCSL", "GCSL"]
+
+
+def test_true_duplicates_and_label_clashes_raise(tmp_path):
+    # the same config and seed in two directories is still one run twice
+    _divergence_runs(tmp_path, divergences=("kl", "chi2"), seeds=(0,))
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    again = write_run(
+        tmp_path,
+        "FetchReach",
+        "gofar",
+        0,
+        final,
+        [],
+        where="again/seed0",
+        algorithm_divergence="kl",
+    )
+    same = "two runs of task=FetchReach algorithm=gofar seed=0 with the same config"
+    with pytest.raises(ValueError, match=same) as info:
+        find_runs(tmp_path)
+    message = str(info.value)
+    assert str(again) in message and str(tmp_path / "kl/FetchReach/gofar/seed0") in message
+
+    # one explicit label on two configs of one task and seed
+    (again / "config.yaml").write_text((again / "config.yaml").read_text() + "label: mine\n")
+    other = write_run(
+        tmp_path, "FetchReach", "gofar", 0, final, [], where="other/seed0", label="mine"
+    )
+    with pytest.raises(ValueError, match="labelled 'mine'"):
+        find_runs(tmp_path)
+
+    # one label for two algorithms
+    other.joinpath("config.yaml").unlink()
+    write_run(tmp_path, "FetchReach", "gcsl", 1, final, [], label="mine")
+    with pytest.raises(ValueError, match="the label 'mine' names runs of two algorithms"):
+        find_runs(tmp_path)
+
+
 def test_root_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         find_runs(tmp_path / "nowhere")
@@ -414,6 +566,11 @@ def test_root_errors(tmp_path):
         ("final.json", json.dumps({"metrics": {"success_rate": 1.0}}), "final.json"),
         ("config.yaml", "task: {name: FetchReach}\nseed: 0\nupdates: 1\n", "config.yaml"),
         ("config.yaml", "[unclosed", "config.yaml"),
+        (
+            "config.yaml",
+            "algorithm: gofar\ntask: FetchReach\nseed: 0\nupdates: 1\nlabel: 3\n",
+            "label",
+        ),
     ],
 )
 def test_malformed_files(tmp_path, filename, content, message):
