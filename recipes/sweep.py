@@ -135,11 +135,13 @@ def base_configs(args, datasets: dict[str, str], threads: int) -> dict[tuple[str
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
+    from torchrl_gofar.training.defaults import CONFIG_DIR
+
     common = [f"num_threads={threads}", "progress=false", *args.overrides]
     if args.gpus_per_trial > 0 and not any(o.startswith("device=") for o in args.overrides):
         common.append("device=cuda")
     bases = {}
-    with initialize_config_dir(str(TRAIN.with_name("configs")), version_base="1.3"):
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         for task, algo in itertools.product(args.tasks, args.algorithms):
             over = [f"algorithm={algo}", f"task={task}", *common]
             if task in datasets:

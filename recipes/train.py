@@ -7,8 +7,9 @@
     python recipes/train.py --multirun algorithm=gofar,gcsl seed=0,1,2   # Hydra multirun (sequential)
     python recipes/train.py --cfg job                        # print the resolved Hydra config
 
-Configs: ``recipes/configs/`` (``config.yaml`` + ``algorithm/*.yaml`` +
-``task/*.yaml``), each default with its source (paper table 3 / G.1-G.3, or
+Configs: ``torchrl_gofar/configs/`` (``config.yaml`` + ``algorithm/*.yaml`` +
+``task/*.yaml``, shipped with the package: the library reads its defaults from
+the same files), each default with its source (paper table 3 / G.1-G.3, or
 the public code). The run directory (``run_dir``, default
 ``runs/<task>/<algorithm>/seed<seed>``) receives ``config.yaml``, ``eval.csv``,
 ``final.json``, ``checkpoints/last.pt`` and the TorchRL logger's files; see
@@ -40,7 +41,7 @@ def format_final(final: dict) -> str:
     return "\n".join(lines)
 
 
-@hydra.main(config_path="configs", config_name="config", version_base="1.3")
+@hydra.main(config_path="pkg://torchrl_gofar.configs", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     try:

@@ -12,10 +12,11 @@ import pytest
 
 from torchrl_gofar.data import EpisodicDataset, collect
 from torchrl_gofar.training import collect_composition
+from torchrl_gofar.training.defaults import CONFIG_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
-ALGORITHMS = sorted(p.stem for p in (RECIPES / "configs" / "algorithm").glob("*.yaml"))
+ALGORITHMS = sorted(p.stem for p in (CONFIG_DIR / "algorithm").glob("*.yaml"))
 
 
 def _load(name: str):
@@ -63,7 +64,7 @@ def test_hydra_recipe_trains_every_algorithm_on_fetchreach(cache, tmp_path, algo
 
     train = _load("train")
     run_dir = tmp_path / algorithm
-    with initialize_config_dir(str(RECIPES / "configs"), version_base="1.3"):
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         cfg = compose("config", [f"algorithm={algorithm}", *tiny_overrides(cache, run_dir)])
     final = train.main(cfg)  # Hydra passes an explicit config straight through
     assert final["algorithm"] == algorithm and final["updates"] == 4

@@ -12,6 +12,7 @@ import yaml
 from torchrl_gofar.data import DatasetError, DatasetTaskMismatchError, EpisodicDataset, collect
 from torchrl_gofar.training import (
     ALGORITHMS,
+    DEFAULT_CONFIG,
     ConfigError,
     RunError,
     Trainer,
@@ -19,9 +20,11 @@ from torchrl_gofar.training import (
     resolve_config,
     train,
 )
+from torchrl_gofar.training.algorithms import resolve_params
+from torchrl_gofar.training.defaults import CONFIG_DIR
 from torchrl_gofar.training.trainer import CHECKPOINT, EVAL_COLUMNS
 
-CONFIGS = Path(__file__).resolve().parents[1] / "recipes" / "configs"
+CONFIGS = CONFIG_DIR  # the one copy of every default (torchrl_gofar/configs)
 
 
 def tiny(cache: Path, run_dir: Path, algorithm: str = "gofar", **over) -> dict:
@@ -201,23 +204,48 @@ def test_per_task_defaults_follow_the_paper():
 @pytest.mark.parametrize(
     "path", sorted((CONFIGS / "algorithm").glob("*.yaml")), ids=lambda p: p.stem
 )
-def test_algorithm_yaml_matches_the_library_defaults(path):
-    """The Hydra files and ALGORITHMS must not drift apart."""
+def test_the_algorithm_yaml_is_the_library_default(path):
+    """One source: ALGORITHMS reads the yaml Hydra composes; nothing else restates it."""
     data = yaml.safe_load(path.read_text())
     spec = ALGORITHMS[data.pop("name")]
     assert path.stem == spec.name
-    assert set(data) == set(spec.defaults), sorted(set(data) ^ set(spec.defaults))
-    for key, value in data.items():
-        default = spec.defaults[key]
-        if value is None:  # null in yaml: "the per-task / per-variant default"
-            assert (
-                key in spec.per_task.get("FetchPush", {})
-                or key in spec.per_task.get("FetchReach", {})
-                or default is None
-                or key in ("relabel_ratio", "goal_chaining")
-            ), key
-        else:
-            assert value == (list(default) if isinstance(default, tuple) else default), key
+    assert dict(spec.defaults) == data
+    # a null is the per-task / per-variant default: resolved for every task
+    for task in ("FetchReach", "FetchPush", "DClawTurn"):
+        resolved = resolve_params(spec.name, task, {})
+        for key, value in data.items():
+            if value is None and key in ("relabel_ratio", "goal_chaining"):
+                per_variant = spec.name.startswith("gofar") and key == "relabel_ratio"
+                assert per_variant or resolved[key] is not None, (spec.name, task, key)
+    # the recipe's top-level defaults are config.yaml's
+    top = yaml.safe_load((CONFIGS / "config.yaml").read_text())
+    skip = ("algorithm", "task", "run_dir", "defaults", "hydra")
+    assert {k: v for k, v in DEFAULT_CONFIG.items() if k not in skip} == {
+        k: v for k, v in top.items() if k not in skip
+    }
+    # Hydra's run_dir interpolation and resolve_config's default name the same directory
+    from omegaconf import OmegaConf
+
+    interpolated = OmegaConf.create(
+        {
+            "task": {"name": "FetchPush"},
+            "algorithm": {"name": "wgcsl"},
+            "seed": 3,
+            "run_dir": top["run_dir"],
+        }
+    )
+    expected = resolve_config(
+        {"task": {"name": "FetchPush"}, "algorithm": {"name": "wgcsl"}, "seed": 3}
+    )["run_dir"]
+    assert OmegaConf.to_container(interpolated, resolve=True)["run_dir"] == expected
+
+
+def test_the_docs_defaults_table_is_generated_from_the_yaml():
+    from torchrl_gofar.training.defaults import defaults_table
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "recipes.md").read_text()
+    start, end = "<!-- defaults-table:begin -->\n", "<!-- defaults-table:end -->"
+    assert page[page.index(start) + len(start) : page.index(end)] == defaults_table()
 
 
 def test_task_yaml_covers_every_task():

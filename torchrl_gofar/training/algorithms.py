@@ -8,10 +8,11 @@ from a name, a task, dataset statistics and hyper-parameters; the recipe
 benchmarked is what is trained.
 
 All methods share :mod:`torchrl_gofar.networks` (3x256 ReLU MLPs with dataset
-normalisation), so a comparison differs only in the loss. The defaults below
-are the paper's (table 3, G.1-G.2) or, where the paper is silent, the public
-GoFAR code's; the recipe configs (``recipes/configs/algorithm/*.yaml``) repeat
-them with their sources.
+normalisation), so a comparison differs only in the loss. The defaults are
+the paper's (table 3, G.1-G.2) or, where the paper is silent, the public
+GoFAR code's; they live in one place, ``torchrl_gofar/configs/algorithm/*.yaml``
+(each with its source), which the recipe's Hydra front end composes too
+(:mod:`torchrl_gofar.training.defaults`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ from torchrl_gofar.networks import (
     make_value,
     xavier_init_,
 )
+from torchrl_gofar.training.defaults import algorithm_defaults
+from torchrl_gofar.training.schema import ALGORITHM_RULES, check
 
 __all__ = [
     "ALGORITHMS",
@@ -57,7 +60,8 @@ class AlgorithmSpec:
         defaults: every hyper-parameter the method accepts, with its default.
             Unknown keys given to :func:`build_algorithm` are refused.
         per_task: task-specific defaults used where the value is ``None``
-            (e.g. the paper's best relabel ratio for DDPG on FetchReach).
+            (e.g. the paper's best relabel ratio for DDPG on FetchReach);
+            ``"*"`` holds the value for every task not named.
         builder: ``(task, normalizers, params) -> OfflineAlgorithm``.
     """
 
@@ -508,51 +512,19 @@ def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgor
     )
 
 
-_COMMON = {"hidden": [256, 256, 256], "gamma": 0.98}
-_TARGETS = {"tau": 0.05, "target_update_every": 20}  # public code: polyak 0.95 per 20 updates
-# GoFAR's two profiles. Where the paper and the public code (github
-# JasonMa2016/GoFAR) disagree, "gofar" follows the code, which produced the
-# paper's numbers, and "gofar_paper" the appendix (table 3, eq. 45, Algorithm 2).
-# docs/gofar_loss.md tabulates every difference with its measured effect.
-_GOFAR = {
-    **_COMMON,  # 3x256 ReLU (code; table 3: 2 layers), gamma 0.98 (both)
-    **_TARGETS,  # target V(s'), polyak 0.95 every 20 updates (code; the paper has none)
-    "lr_actor": 1e-3,  # code: train.py leaves GoFAR at the 1e-3 default; table 3: 5e-4
-    "lr_critic": 1e-3,  # code; table 3: 5e-4
-    "lr_discriminator": 5e-4,  # code (hard-coded in Discriminator) and table 3
-    "gradient_penalty": 0.01,  # code and table 3
-    "discriminator_hidden": [256, 256, 256],  # code; table 3: 2x256
-    "discriminator_activation": "tanh",  # code; table 3: ReLU
-    # code: both discriminator inputs through the goal normaliser, penalty on normalised pairs
-    "discriminator_normalized": True,
-    # code: per cycle of 20 updates, first 20 discriminator steps on their own batches
-    # ("cycle"; the cycle is target_update_every). "interleaved": one step before each
-    # update on that update's batch (same count; measured: docs/results.md#gofar-fidelity)
-    "discriminator_schedule": "interleaved",
-    # code: the goal normaliser's statistics are those of the (unrelabelled) desired goals
-    "goal_statistics": "desired",
-    "init": "xavier",  # code: xavier_uniform weights, zero biases (actor, value); else torch's
-    "dual_scale": 2.0,  # code: mean (y+1)^2; eq. 45: (y+1)^2 / 2 (dual_scale 1)
-    "actor_action_reduction": "mean",  # code: mean over action dims; Algorithm 2's log-lik.: sum
-    "divergence": None,
-    "relabel_ratio": None,
-    "max_weight": "variant",
-    "delay_value": True,
-}
-_GOFAR_PAPER = {
-    **_GOFAR,
-    "hidden": [256, 256],  # table 3: 2 hidden layers of 256, ReLU
-    "lr_actor": 5e-4,  # table 3
-    "lr_critic": 5e-4,  # table 3
-    "discriminator_hidden": [256, 256],  # table 3
-    "discriminator_activation": "relu",  # table 3
-    "dual_scale": 1.0,  # eq. 45: (y+1)^2 / 2
-    "actor_action_reduction": "sum",  # Algorithm 2: log-likelihood of a fixed-variance Gaussian
-}
+# Every default lives in torchrl_gofar/configs/algorithm/<name>.yaml, with its
+# source (table 3, the public code, ...) in a comment; a ``null`` there means the
+# per-task value below (tables 4-6, G.1) or the variant's (gofar_variant).
+# "*": every task the table does not name.
 # the paper's best relabel ratio of DDPG / AM per task (tables 4-6, in parentheses)
-_DDPG_RATIO = {"FetchReach": {"relabel_ratio": 0.2}, "DClawTurn": {"relabel_ratio": 0.2}}
+_DDPG_TASKS = {
+    "*": {"relabel_ratio": 0.5},
+    "FetchReach": {"relabel_ratio": 0.2},
+    "DClawTurn": {"relabel_ratio": 0.2},
+}
 # AM: goal chaining off for Push, PickAndPlace and Slide (G.1); ratio 1.0 on D'ClawTurn
 _AM_TASKS = {
+    "*": {"relabel_ratio": 0.5, "goal_chaining": True},
     "FetchPush": {"goal_chaining": False},
     "FetchPickAndPlace": {"goal_chaining": False},
     "FetchSlide": {"goal_chaining": False},
@@ -562,122 +534,24 @@ _AM_TASKS = {
 ALGORITHMS: dict[str, AlgorithmSpec] = {}
 
 
-def _register(spec: AlgorithmSpec) -> None:
-    ALGORITHMS[spec.name] = spec
+def _register(name: str, display: str, builder, per_task=None) -> None:
+    ALGORITHMS[name] = AlgorithmSpec(
+        name, display, algorithm_defaults(name), builder, per_task=per_task or {}
+    )
 
 
-for _variant, _display in [
-    ("gofar", "GoFAR"),
-    ("gofar_her", "GoFAR (HER)"),
-    ("gofar_binary", "GoFAR (Binary)"),
-    ("gofar_kl", "GoFAR (KL)"),
-]:
-    _defaults = {**_GOFAR, "variant": _variant}
-    if _variant == "gofar_kl":
-        _defaults["dual_scale"] = 1.0  # code: log mean exp(y), no factor
-    _register(AlgorithmSpec(_variant, _display, _defaults, _build_gofar))
-_register(
-    AlgorithmSpec(
-        "gofar_paper", "GoFAR (paper)", {**_GOFAR_PAPER, "variant": "gofar"}, _build_gofar
-    )
-)
-_register(
-    AlgorithmSpec(
-        "wgcsl",
-        "WGCSL",
-        {
-            **_COMMON,
-            **_TARGETS,
-            "lr_actor": 5e-4,
-            "lr_critic": 5e-4,
-            "relabel_ratio": 1.0,
-            "advantage": "policy",
-            "max_weight": 10.0,
-        },
-        _build_wgcsl,
-    )
-)
-_register(
-    AlgorithmSpec(
-        "gcsl",
-        "GCSL",
-        {**_COMMON, "lr_actor": 5e-4, "relabel_ratio": 1.0, "probabilistic": False},
-        _build_gcsl,
-    )
-)
-_register(
-    AlgorithmSpec(
-        "am",
-        "AM",
-        {
-            **_COMMON,
-            **_TARGETS,
-            "lr_actor": 1e-3,
-            "lr_critic": 1e-3,
-            "relabel_ratio": 0.5,
-            "goal_chaining": True,
-            "num_random_actions": 10,
-            "conservative_coeff": 1.0,
-        },
-        _build_am,
-        per_task=_AM_TASKS,
-    )
-)
-_register(
-    AlgorithmSpec(
-        "ddpg",
-        "DDPG",
-        {
-            **_COMMON,
-            **_TARGETS,
-            "lr_actor": 1e-3,
-            "lr_critic": 1e-3,
-            "relabel_ratio": 0.5,
-            "action_l2": 1.0,
-        },
-        _build_ddpg,
-        per_task=_DDPG_RATIO,
-    )
-)
+_register("gofar", "GoFAR", _build_gofar)
+_register("gofar_her", "GoFAR (HER)", _build_gofar)
+_register("gofar_binary", "GoFAR (Binary)", _build_gofar)
+_register("gofar_kl", "GoFAR (KL)", _build_gofar)
+_register("gofar_paper", "GoFAR (paper)", _build_gofar)
+_register("wgcsl", "WGCSL", _build_wgcsl)
+_register("gcsl", "GCSL", _build_gcsl)
+_register("am", "AM", _build_am, per_task=_AM_TASKS)
+_register("ddpg", "DDPG", _build_ddpg, per_task=_DDPG_TASKS)
 # IQL / CQL: TorchRL's offline sota settings (lr 3e-4, tau 0.005 every update)
-_register(
-    AlgorithmSpec(
-        "iql",
-        "IQL",
-        {
-            **_COMMON,
-            "tau": 0.005,
-            "target_update_every": 1,
-            "lr_actor": 3e-4,
-            "lr_critic": 3e-4,
-            "relabel_ratio": 1.0,
-            "expectile": 0.7,
-            "temperature": 3.0,
-        },
-        _build_iql,
-    )
-)
-_register(
-    AlgorithmSpec(
-        "cql",
-        "CQL",
-        {
-            **_COMMON,
-            "tau": 0.005,
-            "target_update_every": 1,
-            "lr_actor": 3e-4,
-            "lr_critic": 3e-4,
-            "lr_alpha": 3e-4,
-            "relabel_ratio": 1.0,
-            "min_q_weight": 1.0,
-        },
-        _build_cql,
-    )
-)
-
-
-def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+_register("iql", "IQL", _build_iql)
+_register("cql", "CQL", _build_cql)
 
 
 def available_algorithms() -> list[str]:
@@ -702,72 +576,10 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
             f"Unknown {name} option(s) {unknown}; {name} accepts {sorted(spec.defaults)}."
         )
     out = {**spec.defaults, **{k: v for k, v in given.items() if v is not None}}
-    for key, value in spec.per_task.get(task, {}).items():
+    for key, value in {**spec.per_task.get("*", {}), **spec.per_task.get(task, {})}.items():
         if given.get(key) is None:  # the task default applies unless set explicitly
             out[key] = value
-    if not (_number(out["gamma"]) and 0.0 < out["gamma"] < 1.0):
-        raise ValueError(f"{name}.gamma must lie in (0, 1), got {out['gamma']!r}.")
-    for key, value in out.items():
-        if key.startswith("lr_") and not (_number(value) and 0 < value < math.inf):
-            raise ValueError(f"{name}.{key} must be a positive finite number, got {value!r}.")
-    # every other numeric option: its range, checked before anything is built
-    ranges = {
-        "gradient_penalty": (0.0, False),  # (lower bound, bound excluded?)
-        "action_l2": (0.0, False),
-        "conservative_coeff": (0.0, False),
-        "min_q_weight": (0.0, False),
-        "temperature": (0.0, True),
-        "dual_scale": (0.0, True),
-    }
-    for key, (low, strict) in ranges.items():
-        value = out.get(key)
-        if key not in out or value is None:
-            continue
-        ok = _number(value) and math.isfinite(value) and (value > low if strict else value >= low)
-        if not ok:
-            relation = ">" if strict else ">="
-            raise ValueError(
-                f"{name}.{key} must be a finite number {relation} {low:g}, got {value!r}."
-            )
-    if out.get("divergence") is not None:
-        from torchrl_gofar.divergences import get_divergence
-
-        get_divergence(out["divergence"])  # an unknown name fails here, before any data
-    max_weight = out.get("max_weight")
-    if max_weight not in (None, "variant") and not (_number(max_weight) and max_weight > 0):
-        raise ValueError(
-            f"{name}.max_weight must be a positive number or null, got {max_weight!r}."
-        )
-    if "expectile" in out and not (_number(out["expectile"]) and 0 < out["expectile"] < 1):
-        raise ValueError(f"{name}.expectile must lie in (0, 1), got {out['expectile']!r}.")
-    if "num_random_actions" in out and not (
-        isinstance(out["num_random_actions"], int) and out["num_random_actions"] >= 1
-    ):
-        raise ValueError(f"{name}.num_random_actions must be an integer >= 1.")
-    for key in ("delay_value", "goal_chaining", "probabilistic", "discriminator_normalized"):
-        if key in out and not isinstance(out[key], bool):
-            raise ValueError(f"{name}.{key} must be true or false, got {out[key]!r}.")
-    ratio = out.get("relabel_ratio")
-    if ratio is not None and not (_number(ratio) and 0.0 <= ratio <= 1.0):
-        raise ValueError(f"{name}.relabel_ratio must lie in [0, 1], got {ratio!r}.")
-    if "tau" in out and not (_number(out["tau"]) and 0.0 < out["tau"] <= 1.0):
-        raise ValueError(f"{name}.tau must lie in (0, 1], got {out['tau']!r}.")
-    every = out.get("target_update_every")
-    if "target_update_every" in out and not (isinstance(every, int) and every >= 1):
-        raise ValueError(f"{name}.target_update_every must be an integer >= 1, got {every!r}.")
-    choices = {
-        "init": ("xavier", "default"),
-        "actor_action_reduction": ("sum", "mean"),
-        "discriminator_activation": tuple(_ACTIVATIONS),
-        "goal_statistics": ("all", "desired"),
-        "discriminator_schedule": ("interleaved", "cycle"),
-    }
-    for key, allowed in choices.items():
-        if key in out and out[key] not in allowed:
-            raise ValueError(f"{name}.{key} must be one of {list(allowed)}, got {out[key]!r}.")
-    hidden = out.get("hidden")
-    if not hidden or any(int(h) < 1 for h in hidden):
-        raise ValueError(f"{name}.hidden must be a non-empty list of positive widths.")
+    check(out, ALGORITHM_RULES, prefix=f"{name}.")  # types and ranges: training/schema.py
     out["name"] = name
     return out
 

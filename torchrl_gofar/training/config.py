@@ -1,6 +1,7 @@
 """The training recipe's configuration: defaults, merging and validation.
 
-The recipe's Hydra files (``recipes/configs/``) mirror :data:`DEFAULT_CONFIG`;
+:data:`DEFAULT_CONFIG` is read from the recipe's Hydra files
+(``torchrl_gofar/configs/``, :mod:`torchrl_gofar.training.defaults`);
 :func:`resolve_config` accepts any nested mapping (a Hydra ``DictConfig``
 converted to a container, or a plain dict in Python), fills the defaults,
 resolves the algorithm's hyper-parameters for the task and checks every
@@ -18,7 +19,8 @@ import torch
 
 from torchrl_gofar.envs.registry import available_tasks, get_task
 from torchrl_gofar.training.algorithms import available_algorithms, resolve_params
-from torchrl_gofar.training.fast import PRECISIONS
+from torchrl_gofar.training.defaults import recipe_defaults, task_settings
+from torchrl_gofar.training.schema import CONFIG_RULES, check
 
 __all__ = ["ConfigError", "DEFAULT_CONFIG", "DATASET_COMPOSITIONS", "resolve_config"]
 
@@ -32,46 +34,10 @@ class ConfigError(ValueError):
 #: trained DDPG+HER agent for the expert part; see docs/data.md)
 DATASET_COMPOSITIONS = {"random": {"random": 1.0}, "mixture": {"expert": 0.1, "random": 0.9}}
 
-#: G.3: random data covers the goals of FetchReach and D'ClawTurn; the others
-#: get an expert/random mixture
-_TASK_COMPOSITION = {"FetchReach": "random", "DClawTurn": "random"}
 
-DEFAULT_CONFIG: dict[str, Any] = {
-    "algorithm": {"name": "gofar"},
-    "task": {"name": "FetchReach"},
-    "seed": 0,
-    "seeds": None,
-    "updates": 10_000,
-    "batch_size": 512,
-    "device": "cpu",
-    "num_threads": 1,
-    "compile": False,
-    "fast_path": "auto",
-    "precision": "fp32",
-    "lr_schedule": "constant",
-    "dataset": {
-        "path": None,
-        "composition": None,
-        "transitions": 300_000,
-        "seed": 0,
-        "cache_dir": None,
-        "workers": None,
-        "verify": True,
-    },
-    "eval": {"every": 2500, "episodes": 20, "final_episodes": 100, "num_envs": 2, "seed": 1000},
-    "checkpoint": {"every": 2500},
-    "log": {"backend": "csv", "every": 100, "project": "torchrl-gofar"},
-    "run_dir": None,
-    "resume": False,
-    "progress": True,
-}
+#: the recipe's defaults: ``torchrl_gofar/configs/config.yaml``, the file Hydra composes
+DEFAULT_CONFIG: dict[str, Any] = recipe_defaults()
 
-_LOG_BACKENDS = ("csv", "tensorboard", "wandb", "none")
-#: learning-rate schedules over the run's ``updates`` (every optimiser of the method)
-LR_SCHEDULES = ("constant", "cosine", "linear")
-#: how updates run: "auto" takes the plain-tensor fast path where the method has one
-#: (torchrl_gofar.training.fast), true requires it, false keeps the TensorDict losses
-FAST_PATH_CHOICES = ("auto", True, False)
 #: keys a resumed run may change (they do not change what is trained; the fast
 #: path and the TensorDict path compute the same update to float rounding)
 RESUMABLE_CHANGES = (
@@ -104,14 +70,6 @@ def _merge(base: dict, override: Mapping, path: str = "") -> dict:
         else:
             out[key] = value
     return out
-
-
-def _int(cfg: Mapping, key: str, minimum: int, where: str | None = None) -> int:
-    value = cfg[key]
-    name = where or key
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}.")
-    return value
 
 
 def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -150,32 +108,9 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     except ValueError as err:
         raise ConfigError(str(err)) from None
 
-    _int(cfg, "seed", 0)
-    seeds = cfg["seeds"]
-    if seeds is not None:
-        ok = isinstance(seeds, (list, tuple)) and len(seeds) > 0
-        ok = ok and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds)
-        if not ok or len(set(seeds)) != len(seeds):
-            raise ConfigError(f"seeds must be a list of distinct integers >= 0, got {seeds!r}.")
-        cfg["seeds"] = list(seeds)
-    _int(cfg, "updates", 1)
-    _int(cfg, "batch_size", 1)
-    if cfg["num_threads"] is not None:
-        _int(cfg, "num_threads", 1)
-    for section, key, minimum in [
-        ("eval", "every", 1),
-        ("eval", "episodes", 1),
-        ("eval", "final_episodes", 1),
-        ("eval", "num_envs", 1),
-        ("eval", "seed", 0),
-        ("checkpoint", "every", 1),
-        ("log", "every", 1),
-        ("dataset", "transitions", 1),
-        ("dataset", "seed", 0),
-    ]:
-        _int(cfg[section], key, minimum, f"{section}.{key}")
-    if cfg["dataset"]["workers"] is not None:
-        _int(cfg["dataset"], "workers", 0, "dataset.workers")
+    check(cfg, CONFIG_RULES, error=ConfigError)  # types and ranges: training/schema.py
+    if cfg["seeds"] is not None:
+        cfg["seeds"] = list(cfg["seeds"])
     try:
         device = torch.device(cfg["device"])
     except (RuntimeError, TypeError):
@@ -186,19 +121,10 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         raise ConfigError(
             f"device={cfg['device']} but torch sees no CUDA device here; use device=cpu."
         )
-    if cfg["fast_path"] not in FAST_PATH_CHOICES:
-        raise ConfigError(f"fast_path must be auto, true or false, got {cfg['fast_path']!r}.")
-    if cfg["precision"] not in PRECISIONS:
-        raise ConfigError(f"precision must be one of {PRECISIONS}, got {cfg['precision']!r}.")
-    if cfg["lr_schedule"] not in LR_SCHEDULES:
-        raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {cfg['lr_schedule']!r}.")
-    if cfg["log"]["backend"] not in _LOG_BACKENDS:
-        raise ConfigError(
-            f"log.backend must be one of {_LOG_BACKENDS}, got {cfg['log']['backend']!r}."
-        )
 
     composition = cfg["dataset"]["composition"] or task_cfg.get("composition")
-    composition = composition or _TASK_COMPOSITION.get(task_name, "mixture")
+    # G.3 (task/<name>.yaml): random data for FetchReach and D'ClawTurn, else a mixture
+    composition = composition or task_settings(task_name).get("composition") or "mixture"
     if composition not in DATASET_COMPOSITIONS:
         raise ConfigError(
             f"dataset.composition must be one of {sorted(DATASET_COMPOSITIONS)}, "
@@ -208,11 +134,6 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     cfg["task"] = {"name": get_task(task_name).name, "composition": composition}
     if cfg["run_dir"] is None:
         cfg["run_dir"] = f"runs/{task_name}/{name}/seed{cfg['seed']}"
-    for section, key in (("", "resume"), ("", "progress"), ("", "compile"), ("dataset", "verify")):
-        where = cfg[section] if section else cfg
-        if not isinstance(where[key], bool):
-            name = f"{section}.{key}" if section else key
-            raise ConfigError(f"{name} must be true or false, got {where[key]!r}.")
     return cfg
 
 

@@ -1,0 +1,217 @@
+"""Types and ranges of every configuration key, as one declarative table.
+
+The defaults live in the YAML files (:mod:`torchrl_gofar.training.defaults`);
+what a value may be lives here: :data:`ALGORITHM_RULES` for the methods'
+hyper-parameters, :data:`CONFIG_RULES` for the recipe's other keys. A rule is
+a small callable that returns an error text or ``None``; :func:`check` runs a
+table over a config and raises with the key's dotted name, so each key's
+constraint is written once, next to its neighbours, instead of a chain of
+hand-written ``if`` s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from torchrl_gofar.objectives.variants import GOFAR_VARIANTS
+from torchrl_gofar.training.fast import PRECISIONS
+
+__all__ = ["ALGORITHM_RULES", "CONFIG_RULES", "check", "rule_for"]
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Number:
+    """A finite real number within bounds (``lo``/``hi``; ``open_*``: bound excluded)."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    open_lo: bool = False
+    open_hi: bool = False
+    nullable: bool = False
+    text: str | None = None  # the message, where the generic one reads badly
+
+    def __call__(self, value: Any) -> str | None:
+        if value is None and self.nullable:
+            return None
+        ok = _number(value) and math.isfinite(value)
+        ok = ok and (value > self.lo if self.open_lo else value >= self.lo)
+        ok = ok and (value < self.hi if self.open_hi else value <= self.hi)
+        if ok:
+            return None
+        if self.text:
+            return self.text
+        if math.isfinite(self.lo) and math.isfinite(self.hi):
+            left, right = "(" if self.open_lo else "[", ")" if self.open_hi else "]"
+            return f"must lie in {left}{self.lo:g}, {self.hi:g}{right}"
+        relation = ">" if self.open_lo else ">="
+        return f"must be a finite number {relation} {self.lo:g}"
+
+
+@dataclass(frozen=True)
+class Integer:
+    minimum: int = 0
+    nullable: bool = False
+
+    def __call__(self, value: Any) -> str | None:
+        if value is None and self.nullable:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int) or value < self.minimum:
+            return f"must be an integer >= {self.minimum}"
+        return None
+
+
+@dataclass(frozen=True)
+class Choice:
+    allowed: tuple
+
+    def __call__(self, value: Any) -> str | None:
+        # bool and int compare equal (True == 1): match the type too
+        ok = any(value == a and type(value) is type(a) for a in self.allowed)
+        return None if ok else f"must be one of {list(self.allowed)}"
+
+
+def _flag(value: Any) -> str | None:
+    return None if isinstance(value, bool) else "must be true or false"
+
+
+def _widths(value: Any) -> str | None:
+    ok = isinstance(value, (list, tuple)) and len(value) > 0
+    ok = ok and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in value)
+    return None if ok else "must be a non-empty list of positive widths"
+
+
+def _max_weight(value: Any) -> str | None:
+    if value in (None, "variant") or (_number(value) and math.isfinite(value) and value > 0):
+        return None
+    return "must be a positive number or null"
+
+
+def _divergence(value: Any) -> str | None:
+    if value is None:
+        return None
+    from torchrl_gofar.divergences import get_divergence
+
+    get_divergence(value)  # an unknown name or import path raises its own clear error
+    return None
+
+
+def _seeds(value: Any) -> str | None:
+    if value is None:
+        return None
+    ok = isinstance(value, (list, tuple)) and len(value) > 0
+    ok = ok and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in value)
+    if not ok or len(set(value)) != len(value):
+        return "must be a list of distinct integers >= 0"
+    return None
+
+
+_LR = Number(0.0, open_lo=True, text="must be a positive finite number")
+_NON_NEGATIVE = Number(0.0)
+_POSITIVE = Number(0.0, open_lo=True)
+_UNIT_OPEN = Number(0.0, 1.0, open_lo=True, open_hi=True)
+
+#: every hyper-parameter a method may have; ``lr_*`` keys share one rule
+ALGORITHM_RULES: dict[str, Callable[[Any], str | None]] = {
+    "gamma": _UNIT_OPEN,
+    "lr_*": _LR,
+    "tau": Number(0.0, 1.0, open_lo=True),
+    "target_update_every": Integer(1),
+    "relabel_ratio": Number(0.0, 1.0, nullable=True),
+    "hidden": _widths,
+    "discriminator_hidden": _widths,
+    "gradient_penalty": _NON_NEGATIVE,
+    "action_l2": _NON_NEGATIVE,
+    "conservative_coeff": _NON_NEGATIVE,
+    "min_q_weight": _NON_NEGATIVE,
+    "temperature": _POSITIVE,
+    "dual_scale": _POSITIVE,
+    "expectile": _UNIT_OPEN,
+    "num_random_actions": Integer(1),
+    "max_weight": _max_weight,
+    "divergence": _divergence,
+    "delay_value": _flag,
+    "goal_chaining": Choice((True, False, None)),  # null: the task's (G.1)
+    "probabilistic": _flag,
+    "discriminator_normalized": _flag,
+    "init": Choice(("xavier", "default")),
+    "actor_action_reduction": Choice(("sum", "mean")),
+    "discriminator_activation": Choice(("relu", "tanh")),
+    "goal_statistics": Choice(("all", "desired")),
+    "discriminator_schedule": Choice(("interleaved", "cycle")),
+    "advantage": Choice(("policy", "data")),
+    "variant": Choice(tuple(GOFAR_VARIANTS)),
+}
+
+#: the recipe's keys other than the algorithm section (dotted names)
+CONFIG_RULES: dict[str, Callable[[Any], str | None]] = {
+    "seed": Integer(0),
+    "seeds": _seeds,
+    "updates": Integer(1),
+    "batch_size": Integer(1),
+    "num_threads": Integer(1, nullable=True),
+    "eval.every": Integer(1),
+    "eval.episodes": Integer(1),
+    "eval.final_episodes": Integer(1),
+    "eval.num_envs": Integer(1),
+    "eval.seed": Integer(0),
+    "checkpoint.every": Integer(1),
+    "log.every": Integer(1),
+    "log.backend": Choice(("csv", "tensorboard", "wandb", "none")),
+    "dataset.transitions": Integer(1),
+    "dataset.seed": Integer(0),
+    "dataset.workers": Integer(0, nullable=True),
+    "dataset.verify": _flag,
+    # "auto": the plain-tensor fast path where the method has one; true requires it
+    "fast_path": Choice(("auto", True, False)),
+    "precision": Choice(PRECISIONS),
+    # every learning rate of the method, over the run's ``updates``
+    "lr_schedule": Choice(("constant", "cosine", "linear")),
+    "resume": _flag,
+    "progress": _flag,
+    "compile": _flag,
+}
+
+
+def rule_for(rules: Mapping[str, Callable], key: str) -> Callable[[Any], str | None] | None:
+    """The rule of ``key`` (``lr_actor`` falls under ``lr_*``); ``None`` if unconstrained."""
+    if key in rules:
+        return rules[key]
+    return rules.get(key.split("_")[0] + "_*") if "_" in key else None
+
+
+def _get(config: Mapping, dotted: str) -> tuple[bool, Any]:
+    node: Any = config
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def check(
+    config: Mapping[str, Any],
+    rules: Mapping[str, Callable],
+    prefix: str = "",
+    error: type[Exception] = ValueError,
+) -> None:
+    """Raise ``error("<prefix><key> <what is wrong>, got <value>.")`` for the first bad key.
+
+    Only keys present in ``config`` are checked; ``lr_*`` style patterns apply
+    to every key they match.
+    """
+    keys = [k for k in rules if not k.endswith("_*")]
+    keys += [k for k in config if k not in rules and rule_for(rules, k) is not None]
+    for key in keys:
+        present, value = _get(config, key)
+        if not present:
+            continue
+        problem = rule_for(rules, key)(value)
+        if problem:
+            raise error(f"{prefix}{key} {problem}, got {value!r}.")
