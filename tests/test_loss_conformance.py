@@ -298,3 +298,17 @@ def test_stacked_loss_refuses_mixed_or_unstackable_losses(built):
     stacked = StackedLoss([loss, loss], shared_batch=False)
     with pytest.raises(ValueError, match="leading member dimension"):
         stacked(batch.clone())
+
+
+def test_multi_step_value_estimators_are_refused_clearly(built):
+    """Offline data are one-step transitions: TD(0) only, and TD(1) / TD(lambda) say so."""
+    from torchrl.objectives.utils import ValueEstimators
+
+    name, loss, batch, _ = built
+    if name in ("iql", "cql"):
+        pytest.skip("TorchRL's own IQL / CQL implement TD(1) / TD(lambda) with its semantics")
+    if not hasattr(loss, "make_value_estimator") or name == "gcsl":
+        pytest.skip(f"{name} has no value estimator")
+    for kind in (ValueEstimators.TD1, ValueEstimators.TDLambda):
+        with pytest.raises(NotImplementedError, match="TD0"):
+            copy.deepcopy(loss).make_value_estimator(kind)

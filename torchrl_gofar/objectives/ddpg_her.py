@@ -120,8 +120,14 @@ class HERDDPGLoss(DDPGLoss):
     def make_value_estimator(self, value_type=None, **hyperparams):
         if value_type is None:
             value_type = self.default_value_estimator
-        if value_type != ValueEstimators.TD0 or getattr(self, "target_clamp", None) is None:
+        if getattr(self, "target_clamp", None) is None:
             return super().make_value_estimator(value_type, **hyperparams)
+        if value_type != ValueEstimators.TD0:  # the clamp would silently be lost
+            raise NotImplementedError(
+                f"Value type {value_type} is not implemented for HERDDPGLoss with a "
+                "target clamp: HER's clamped target is one-step. Supported value types: "
+                "['TD0'] (or target_clamp=None for TorchRL's estimators)."
+            )
         hp = dict(default_value_kwargs(ValueEstimators.TD0))
         hp.update(hyperparams)
         hp.setdefault("device", self._default_device)
