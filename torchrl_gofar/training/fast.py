@@ -21,6 +21,13 @@ siblings, which ``GoFARLoss`` itself calls) on plain tensors:
   ``torch.compile`` can fuse it;
 * no host synchronisation: statistics come back as detached tensors.
 
+The pieces live in sibling modules: the packed table and sampler in
+:mod:`~torchrl_gofar.training.fast_sampler`, the functional network chains
+in :mod:`~torchrl_gofar.training.fast_networks`, the stacked-members
+machinery (K seeds as one update) in
+:mod:`~torchrl_gofar.training.fast_members`; this module holds the GoFAR
+step itself, its precision / compile handling and the factories.
+
 :func:`make_fast_step` returns ``None`` with the reason when a method or a
 custom network is not covered; the trainer then uses the TensorDict path.
 The equivalence is a test (``tests/test_fast_path.py``): N updates through
@@ -33,15 +40,23 @@ bfloat16 (weights, optimiser state and the loss arithmetic stay float32).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
-from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from torchrl_gofar.data import HindsightRelabel
-from torchrl_gofar.networks import GoalConditionedMLP, InputNormalizer
+from torchrl_gofar.training.fast_members import StackedMembers
+from torchrl_gofar.training.fast_networks import _ACTIVATIONS as _ACTIVATIONS  # re-export
+from torchrl_gofar.training.fast_networks import (
+    Unsupported,
+    _Chain,
+    _GoalNet,
+    _normalizer,
+    _target_tensors,
+    _tensordict_module,
+)
+from torchrl_gofar.training.fast_networks import _linear as _linear  # re-export
+from torchrl_gofar.training.fast_sampler import FastBatch, PackedSampler
 
 __all__ = [
     "FastBatch",
@@ -72,251 +87,6 @@ def autocast_context(
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16, cache_enabled=cache)
 
 
-class Unsupported(Exception):
-    """The fast path does not cover this method or network; the reason is the message."""
-
-
-# --------------------------------------------------------------------------- batches
-
-
-class FastBatch(NamedTuple):
-    """A relabelled batch as plain tensors (``[B, dim]``; flags ``[B, 1]`` float)."""
-
-    observation: Tensor
-    achieved_goal: Tensor
-    goal: Tensor  # the (relabelled) desired goal of s, s' and s0
-    action: Tensor
-    next_observation: Tensor
-    next_achieved_goal: Tensor
-    not_terminated: Tensor
-    initial_observation: Tensor
-    reward: Tensor  # the task reward of (next achieved goal, goal)
-
-
-class PackedSampler:
-    """Uniform transition sampling + hindsight relabelling with one gather per batch.
-
-    Args:
-        dataset: the :class:`~torchrl_gofar.data.EpisodicDataset`.
-        relabel: the :class:`~torchrl_gofar.data.HindsightRelabel` the replay
-            buffer uses (its draws, episode index and goal column are reused).
-        batch_size: transitions per batch.
-        device: where the packed table lives (and batches are made).
-
-    ``sample()`` consumes the global torch RNG exactly as
-    ``dataset.to_replay_buffer(batch_size, transforms=[relabel]).sample()``
-    (one ``randint`` for the rows, then the transform's two uniforms), so a
-    run can switch between the paths without changing its batches.
-    """
-
-    def __init__(
-        self,
-        dataset,
-        relabel: HindsightRelabel,
-        batch_size: int,
-        device: torch.device | str = "cpu",
-        *,
-        generator: torch.Generator | None = None,
-    ) -> None:
-        self.device = torch.device(device)
-        self.generator = generator
-        self.batch_size = int(batch_size)
-        self.relabel = relabel
-        data = dataset.data
-        self.num_rows = int(dataset.num_transitions)
-        self.reward_fn = relabel.reward_fn
-        self.success_fn = relabel.success_fn
-        columns = [
-            ("observation", data.get("observation")),
-            ("achieved_goal", data.get("achieved_goal")),
-            ("goal", data.get("desired_goal")),
-            ("action", data.get("action")),
-            ("next_observation", data.get(("next", "observation"))),
-            ("next_achieved_goal", data.get(("next", "achieved_goal"))),
-            ("not_terminated", ~data.get(("next", "terminated")).reshape(-1, 1).bool()),
-        ]
-        self._slices: dict[str, slice] = {}
-        start = 0
-        for name, column in columns:
-            width = column.reshape(self.num_rows, -1).shape[1]
-            self._slices[name] = slice(start, start + width)
-            start += width
-        # one contiguous float32 table: a batch is one index_select
-        self.table = torch.cat(
-            [c.reshape(self.num_rows, -1).to(self.device, torch.float32) for _, c in columns], 1
-        )
-        self.episode = data.get("episode").to(self.device, torch.int64)
-        self.step = data.get("step").to(self.device, torch.int64)
-
-    def share(self, relabel: HindsightRelabel, generator: torch.Generator | None) -> PackedSampler:
-        """A sampler over the same packed table with another relabel transform and RNG stream."""
-        import copy
-
-        other = copy.copy(self)  # the table and index columns are shared, not copied
-        other.relabel, other.generator = relabel, generator
-        return other
-
-    def sample(self) -> FastBatch:
-        index = torch.randint(
-            0, self.num_rows, (self.batch_size,), device=self.device, generator=self.generator
-        )
-        rows = self.table.index_select(0, index)
-        part = {name: rows[:, s] for name, s in self._slices.items()}
-        episode, step = self.episode[index], self.step[index]
-        relabel = self.relabel
-        row, source, _ = relabel.draw(episode, step)
-        keep = (source == 0).unsqueeze(-1)  # "current": the stored goal is kept
-        new_goal = relabel.next_achieved_goal[row].to(torch.float32)
-        goal = torch.where(keep, part["goal"], new_goal)
-        next_ag = part["next_achieved_goal"]
-        reward = self.reward_fn(next_ag, goal).unsqueeze(-1).to(torch.float32)
-        not_terminated = part["not_terminated"]
-        if relabel.terminate_on_success:
-            not_terminated = (~self.success_fn(next_ag, goal)).unsqueeze(-1).to(torch.float32)
-        return FastBatch(
-            observation=part["observation"],
-            achieved_goal=part["achieved_goal"],
-            goal=goal,
-            action=part["action"],
-            next_observation=part["next_observation"],
-            next_achieved_goal=next_ag,
-            not_terminated=not_terminated,
-            initial_observation=relabel.initial_observation[episode].to(torch.float32),
-            reward=reward,
-        )
-
-
-# --------------------------------------------------------------------------- networks
-
-_ACTIVATIONS: dict[type, Callable[[Tensor], Tensor]] = {nn.ReLU: torch.relu, nn.Tanh: torch.tanh}
-
-
-def _linear(x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:
-    """``x W^T + b``; with stacked weights ``[K, out, in]`` and inputs ``[K, B, in]``, per member."""
-    if w.ndim == 2:
-        return F.linear(x, w, b)
-    if b is None:
-        return torch.bmm(x, w.transpose(1, 2))
-    return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-
-
-class _Chain:
-    """An MLP ``Linear -> act -> ... -> Linear`` as its layers, evaluated with plain matmuls.
-
-    ``layers`` are the modules' own parameters (or, for a target copy, the
-    target tensors), so an optimiser step on the module is seen here. Weights
-    may carry a leading member dim ``K`` (stacked seeds); inputs are then
-    ``[K, B, in]``. Rows are always dim ``-2``.
-    """
-
-    def __init__(self, layers: list[tuple[Tensor, Tensor | None]], activation: type) -> None:
-        self.layers = layers
-        self.activation = activation
-        self.act = _ACTIVATIONS[activation]
-
-    @classmethod
-    def from_module(cls, mlp: nn.Module) -> _Chain:
-        mods = [m for m in mlp.modules() if not list(m.children())]
-        linears = [m for m in mods if isinstance(m, nn.Linear)]
-        acts = [type(m) for m in mods if not isinstance(m, nn.Linear)]
-        if not linears or set(acts) - set(_ACTIVATIONS) or len(set(acts)) > 1:
-            raise Unsupported(f"not a Linear/ReLU or Linear/Tanh MLP: {mlp}")
-        expected = [nn.Linear] + [acts[0] if acts else nn.ReLU, nn.Linear] * (len(linears) - 1)
-        if [type(m) for m in mods] != expected:
-            raise Unsupported(f"not an alternating Linear/activation MLP: {mlp}")
-        return cls([(m.weight, m.bias) for m in linears], acts[0] if acts else nn.ReLU)
-
-    def with_weights(self, tensors: list[tuple[Tensor, Tensor | None]]) -> _Chain:
-        return _Chain(tensors, self.activation)
-
-    def __call__(self, x: Tensor) -> Tensor:
-        for w, b in self.layers[:-1]:
-            x = self.act(_linear(x, w, b))
-        w, b = self.layers[-1]
-        return _linear(x, w, b)
-
-    def with_input_grad(self, x: Tensor, grad_rows: slice) -> tuple[Tensor, Tensor]:
-        """``(out, d sum(out[rows]) / d x[rows])`` for a scalar-output MLP (rows: dim -2).
-
-        The input gradient is the chain rule written as ordinary ops
-        (``W_L^T`` back through each layer's activation derivative), so it
-        is differentiable in the weights by plain first-order autograd: the
-        gradient penalty needs no double backward and compiles.
-        """
-        derivatives = []
-        for w, b in self.layers[:-1]:
-            z = _linear(x, w, b)
-            x = self.act(z)
-            rows = x[..., grad_rows, :]
-            if self.activation is nn.Tanh:
-                derivatives.append(1 - rows * rows)
-            else:
-                derivatives.append((z[..., grad_rows, :] > 0).to(rows.dtype))
-        w, b = self.layers[-1]
-        out = _linear(x, w, b)
-        if w.shape[-2] != 1:
-            raise Unsupported("the input gradient is written for a scalar-output network")
-        n = grad_rows.stop - grad_rows.start
-        grad = w.expand(*w.shape[:-2], n, w.shape[-1]).to(x.dtype)
-        for (w_in, _), deriv in zip(reversed(self.layers[:-1]), reversed(derivatives), strict=True):
-            grad = (grad * deriv) @ w_in.to(grad.dtype)
-        return out, grad
-
-
-def _normalizer(module: nn.Module | None) -> Callable[[Tensor], Tensor]:
-    if module is None:
-        return lambda x: x
-    if not isinstance(module, InputNormalizer):
-        raise Unsupported(f"normaliser {type(module).__name__} is not an InputNormalizer")
-    return module  # its forward is already plain tensor math on its buffers
-
-
-class _GoalNet:
-    """A :class:`~torchrl_gofar.networks.GoalConditionedMLP` as plain tensor calls."""
-
-    def __init__(self, net: nn.Module) -> None:
-        if not isinstance(net, GoalConditionedMLP):
-            raise Unsupported(f"network {type(net).__name__} is not a GoalConditionedMLP")
-        if net.extra_scale != 1.0:
-            raise Unsupported("extra inputs are not used by the covered methods")
-        self.net = net
-        self.chain = _Chain.from_module(net.mlp)
-        self.obs_norm = _normalizer(net.obs_normalizer)
-        self.goal_norm = _normalizer(net.goal_normalizer)
-
-    def inputs(self, observation: Tensor, goal: Tensor) -> Tensor:
-        return torch.cat([self.obs_norm(observation), self.goal_norm(goal)], -1)
-
-    def output(self, out: Tensor) -> Tensor:
-        if self.net.tanh_output:
-            out = self.net.out_scale * torch.tanh(out)
-        return out
-
-    def __call__(self, observation: Tensor, goal: Tensor, chain: _Chain | None = None) -> Tensor:
-        return self.output((chain or self.chain)(self.inputs(observation, goal)))
-
-
-def _target_tensors(chain: _Chain, module: nn.Module, target_params) -> list[tuple]:
-    """The target copies of ``chain``'s weights in a TorchRL target-params TensorDict."""
-    names = {id(p): n for n, p in module.named_parameters()}
-    layers = []
-    for w, b in chain.layers:
-        pair = []
-        for t in (w, b):
-            # TorchRL keys a TensorDictModule's parameters under "module"
-            key = None if t is None else ("module", *names[id(t)].split("."))
-            pair.append(None if key is None else target_params.get(key))
-        layers.append(tuple(pair))
-    return layers
-
-
-def _tensordict_module(module) -> nn.Module:
-    inner = getattr(module, "module", None)
-    if inner is None:
-        raise Unsupported(f"{type(module).__name__} is not a TensorDictModule")
-    return inner
-
-
 def _rows(x: Tensor, start: int, stop: int | None = None) -> Tensor:
     return x[..., start:stop, :]
 
@@ -324,7 +94,7 @@ def _rows(x: Tensor, start: int, stop: int | None = None) -> Tensor:
 # --------------------------------------------------------------------------- GoFAR
 
 
-class FastGoFARStep:
+class FastGoFARStep(StackedMembers):
     """GoFAR's update (every variant with a deterministic actor) on plain tensors.
 
     Built by :func:`make_fast_step` for one run, or by
@@ -349,11 +119,7 @@ class FastGoFARStep:
         compile: bool = False,
         generators: list[torch.Generator | None] | None = None,
     ) -> None:
-        from torchrl_gofar.objectives import (
-            GoalDiscriminatorLoss,
-            GoalDiscriminatorReward,
-            GoFARLoss,
-        )
+        from torchrl_gofar.objectives import GoFARLoss
 
         if len(algorithms) != len(samplers) or not algorithms:
             raise ValueError("one sampler per algorithm")
@@ -382,6 +148,18 @@ class FastGoFARStep:
         )
         # the estimator's float32 gamma, so r + gamma (1 - term) V(s') rounds as TD(0) does
         self.gamma = loss.value_estimator.gamma.detach().to(self.device, torch.float32)
+        self._setup_discriminator(algorithm)
+        self.optimizer = algorithm.optimizer
+        self.discriminator_optimizer = algorithm.discriminator_optimizer
+        if self.members is not None:
+            self._stack()
+        self._setup_compile(compile)
+        self._last_disc: list[dict[str, Tensor]] | None = None
+
+    def _setup_discriminator(self, algorithm) -> None:
+        """The learned reward's discriminator as a chain, its normalisers and penalty settings."""
+        from torchrl_gofar.objectives import GoalDiscriminatorLoss, GoalDiscriminatorReward
+
         self.disc = None
         disc_loss = algorithm.discriminator_loss
         if disc_loss is not None:
@@ -403,10 +181,9 @@ class FastGoFARStep:
             self.use_gp = disc_loss._use_gradient_penalty
         elif algorithm.reward is not None:
             raise Unsupported("a reward module without a discriminator loss")
-        self.optimizer = algorithm.optimizer
-        self.discriminator_optimizer = algorithm.discriminator_optimizer
-        if self.members is not None:
-            self._stack()
+
+    def _setup_compile(self, compile: bool) -> None:
+        """The loss functions the updates call: ``torch.compile``-d ones with ``compile=True``."""
         self._disc_losses = self._discriminator_losses
         self._main = self._main_losses
         self._clone_stats = False
@@ -418,144 +195,6 @@ class FastGoFARStep:
             self._clone_stats = mode is not None
             self._disc_losses = torch.compile(self._discriminator_losses, dynamic=False, mode=mode)
             self._main = torch.compile(self._main_losses, dynamic=False, mode=mode)
-        self._last_disc: list[dict[str, Tensor]] | None = None
-
-    # -- stacked members ------------------------------------------------------------
-    def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
-        loss = algorithm.loss
-        value_module = _tensordict_module(loss.value_network)
-        value_chain = _Chain.from_module(value_module.mlp)
-        chains = {
-            "actor": _Chain.from_module(_tensordict_module(loss.actor_network).mlp).layers,
-            "value": value_chain.layers,
-        }
-        if loss.delay_value:
-            chains["target_value"] = _target_tensors(
-                value_chain, value_module, loss.target_value_network_params
-            )
-        if algorithm.discriminator_loss is not None:
-            net = algorithm.discriminator_loss.discriminator_network
-            chains["disc"] = _Chain.from_module(_tensordict_module(net)).layers
-        return chains
-
-    def _stack(self) -> None:
-        """Stacked copies of every member's weights, with their own fused Adam optimisers."""
-        first = self.algorithms[0]
-        ref_norms = {k: v for k, v in first.state_dict().items() if "normalizer" in k}
-        for a in self.algorithms[1:]:
-            state = a.state_dict()
-            if any(not torch.equal(state[k], v) for k, v in ref_norms.items()):
-                raise Unsupported("stacked members must share their normaliser statistics")
-            if [g["lr"] for g in a.optimizer.param_groups] != [
-                g["lr"] for g in first.optimizer.param_groups
-            ]:
-                raise Unsupported("stacked members must share their learning rates")
-        per_member = [self._member_chains(a) for a in self.algorithms]
-        self._member_layers = per_member
-        stacked: dict[str, list[tuple]] = {}
-        for name in per_member[0]:
-            # online weights are the stacked optimiser's leaves; targets are plain tensors
-            make = nn.Parameter if name != "target_value" else (lambda t: t)
-            layers = []
-            for i, (_, b) in enumerate(per_member[0][name]):
-                ws = make(torch.stack([m[name][i][0].detach() for m in per_member]).clone())
-                bs = None
-                if b is not None:
-                    bs = make(torch.stack([m[name][i][1].detach() for m in per_member]).clone())
-                layers.append((ws, bs))
-            stacked[name] = layers
-        self._stacked = stacked
-        self.actor.chain = self.actor.chain.with_weights(stacked["actor"])
-        self.value.chain = self.value.chain.with_weights(stacked["value"])
-        if "target_value" in stacked:
-            self.target_value = self.target_value.with_weights(stacked["target_value"])
-        if self.disc is not None:
-            self.disc = self.disc.with_weights(stacked["disc"])
-
-        def params(name):
-            return [t for pair in stacked[name] for t in pair if t is not None]
-
-        # the members' own groups: actor at lr_actor, value at lr_critic (same order)
-        lrs = [g["lr"] for g in first.optimizer.param_groups]
-        groups = [
-            {"params": params("actor"), "lr": lrs[0]},
-            {"params": params("value"), "lr": lrs[1]},
-        ]
-        self.optimizer = torch.optim.Adam(groups, fused=True)
-        if self.disc is not None:
-            lr = first.discriminator_optimizer.param_groups[0]["lr"]
-            self.discriminator_optimizer = torch.optim.Adam(
-                [{"params": params("disc"), "lr": lr}], fused=True
-            )
-        self._load_optimizer_states()
-
-    def _pairs(self, name: str, member: int):
-        """(stacked tensor, the member's own tensor) for every tensor of network ``name``."""
-        for (ws, bs), (w, b) in zip(
-            self._stacked[name], self._member_layers[member][name], strict=True
-        ):
-            yield ws, w
-            if bs is not None:
-                yield bs, b
-
-    def _optimizer_pairs(self):
-        yield self.optimizer, lambda a: a.optimizer, ("actor", "value")
-        if self.disc is not None:
-            yield self.discriminator_optimizer, lambda a: a.discriminator_optimizer, ("disc",)
-
-    def _load_optimizer_states(self) -> None:
-        # resumed members: gather their Adam moments into the stacked optimisers
-        members = range(self.members)
-        for opt, member_opt, names in self._optimizer_pairs():
-            for name in names:
-                pairs = [list(self._pairs(name, k)) for k in members]
-                for i, (ws, _) in enumerate(pairs[0]):
-                    rows = [
-                        member_opt(self.algorithms[k]).state.get(pairs[k][i][1]) for k in members
-                    ]
-                    if not any(rows):
-                        continue  # a fresh start
-                    if not all(rows) or len({int(r["step"]) for r in rows}) != 1:
-                        raise Unsupported("stacked members must resume from the same update")
-                    opt.state[ws] = {
-                        "step": rows[0]["step"].clone(),
-                        "exp_avg": torch.stack([r["exp_avg"] for r in rows]).clone(),
-                        "exp_avg_sq": torch.stack([r["exp_avg_sq"] for r in rows]).clone(),
-                    }
-
-    @torch.no_grad()
-    def sync_to_members(self) -> None:
-        """Write the stacked weights, targets and Adam states into every member."""
-        if self.members is None:
-            return
-        for k, algorithm in enumerate(self.algorithms):
-            for name in self._stacked:
-                for ws, w in self._pairs(name, k):
-                    w.copy_(ws[k])
-            for opt, member_opt, names in self._optimizer_pairs():
-                own = member_opt(algorithm)
-                for name in names:
-                    for ws, w in self._pairs(name, k):
-                        state = opt.state.get(ws)
-                        if state:
-                            own.state[w] = {
-                                "step": state["step"].clone(),
-                                "exp_avg": state["exp_avg"][k].clone(),
-                                "exp_avg_sq": state["exp_avg_sq"][k].clone(),
-                            }
-
-    def _soft_update(self) -> None:
-        if self.members is None:
-            self.algorithm.target_updater.step()
-            return
-        weight = 1 - self.algorithm.target_updater.eps  # SoftUpdate's lerp weight (tau)
-        with torch.no_grad():
-            for (wt, bt), (w, b) in zip(
-                self._stacked["target_value"], self._stacked["value"], strict=True
-            ):
-                wt.lerp_(w, weight)
-                if bt is not None:
-                    bt.lerp_(b, weight)
 
     # -- the pieces -------------------------------------------------------------
     def sample(self) -> FastBatch:

@@ -14,18 +14,20 @@ Resuming (``resume=True``) loads ``checkpoints/last.pt`` and continues; the
 result is identical to an uninterrupted run with the same seed because the
 checkpoint holds every random state the loop consumes and evaluation runs on
 a forked RNG (it never perturbs the training stream).
+
+The run directory's own files (lock, ``config.yaml``, ``eval.csv``) are
+handled in :mod:`~torchrl_gofar.training.run_dir`, checkpoints and the resume
+checks in :mod:`~torchrl_gofar.training.checkpoints`; this module holds the
+:class:`Trainer` (the loop, evaluation, logging) and :func:`train`.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
-import pickle
 import platform
 import random
-import re
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -36,78 +38,38 @@ import torch
 from torchrl.modules import MLP
 from tqdm.auto import tqdm
 
-from torchrl_gofar._atomic import atomic_path, atomic_write_text
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
 from torchrl_gofar.evaluation import METRICS, evaluate
 from torchrl_gofar.networks import GoalConditionedMLP, normalizers_from_dataset
 from torchrl_gofar.training.algorithms import OfflineAlgorithm, build_algorithm
-from torchrl_gofar.training.config import (
-    RESUMABLE_CHANGES,
-    ConfigError,
-    config_differences,
-    resolve_config,
+from torchrl_gofar.training.checkpoints import (
+    CHECKPOINT,
+    _first_line,
+    _rng_state,
+    _set_rng_state,
+    check_resumable,
+    read_checkpoint,
+    truncate_logger_csvs,
+    write_checkpoint,
 )
+from torchrl_gofar.training.config import ConfigError, resolve_config
 from torchrl_gofar.training.datasets import prepare_dataset
 from torchrl_gofar.training.fast import autocast_context, make_fast_step
+from torchrl_gofar.training.run_dir import (
+    EVAL_COLUMNS,
+    RunError,
+    _atomic_write_text,
+    _dump_yaml,
+    append_eval_row,
+    drop_leftovers,
+    eval_csv,
+    lock_run_dir,
+    truncate_eval_csv,
+)
+from torchrl_gofar.training.run_dir import _load_yaml as _load_yaml  # re-export
 
 __all__ = ["EVAL_COLUMNS", "RunError", "Trainer", "train"]
-
-EVAL_COLUMNS = (
-    "update",
-    "wall_time_s",
-    "episodes",
-    *(column for m in METRICS for column in (m, f"{m}_std")),
-)
-CHECKPOINT = Path("checkpoints") / "last.pt"
-
-
-class RunError(RuntimeError):
-    """The run directory is in a state the request cannot continue from."""
-
-
-def _dump_yaml(data: Mapping, path: Path) -> None:
-    import yaml
-
-    _atomic_write_text(path, yaml.safe_dump(dict(data), sort_keys=False))
-
-
-def _load_yaml(path: Path) -> dict:
-    import yaml
-
-    with open(path) as f:
-        return yaml.safe_load(f)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    try:
-        atomic_write_text(path, text)
-    except OSError as err:
-        raise RunError(f"could not write {path} ({err}); is the disk full?") from None
-
-
-def _rng_state() -> dict[str, Any]:
-    # numpy's key array as a tensor: the checkpoint then holds only tensors and plain
-    # Python data, which torch.load(weights_only=True) reads without running pickled code
-    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002 (third-party code may use the legacy global RNG)
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": (name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached),
-        "python": random.getstate(),
-    }
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: Mapping[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    name, keys, pos, has_gauss, cached = state["numpy"]
-    keys = keys.numpy().astype(np.uint32)
-    np.random.set_state((name, keys, pos, has_gauss, cached))  # noqa: NPY002
-    random.setstate(state["python"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def _check_logger_backend(backend: str) -> None:
@@ -164,7 +126,7 @@ class Trainer:
         cfg = self.cfg
         self.run_dir = Path(cfg["run_dir"])
         _check_logger_backend(cfg["log"]["backend"])
-        self._check_run_dir()
+        check_resumable(cfg, self.run_dir)
         if cfg["num_threads"] is not None:
             torch.set_num_threads(cfg["num_threads"])
         self.device = torch.device(cfg["device"])
@@ -229,31 +191,7 @@ class Trainer:
         """Whether updates run on the fast plain-tensor path."""
         return not isinstance(self.stepper, _TensorDictStep)
 
-    # ------------------------------------------------------------------ run dir
-    def _check_run_dir(self) -> None:
-        cfg, run_dir = self.cfg, self.run_dir
-        saved = run_dir / "config.yaml"
-        if not saved.exists():  # a new run (resume=true on a new directory starts one)
-            return
-        old = _load_yaml(saved)
-        if not cfg["resume"]:
-            same = not [d for d in config_differences(old, cfg) if d not in ("resume", "progress")]
-            if same and (run_dir / "final.json").exists():
-                cfg["resume"] = True  # the same finished run: report it instead of retraining
-                return
-            raise RunError(
-                f"run directory {str(run_dir)!r} already holds a run: pass resume=true to "
-                "continue it, or choose another run_dir."
-            )
-        diffs = [d for d in config_differences(old, cfg) if not d.startswith(RESUMABLE_CHANGES)]
-        if cfg["lr_schedule"] != "constant" and old.get("updates") != cfg["updates"]:
-            diffs.append("updates (the lr schedule decays over it)")
-        if diffs:
-            raise ConfigError(
-                f"cannot resume {run_dir}: the config differs in {diffs} (only "
-                f"{list(RESUMABLE_CHANGES)} may change on resume)."
-            )
-
+    # ------------------------------------------------------------------ logging
     def _open_logger(self) -> None:
         backend = self.cfg["log"]["backend"]
         if backend == "none":
@@ -273,9 +211,9 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> Path:
+        """Write ``checkpoints/last.pt``: networks, optimisers, RNG states, logger state."""
         self._check_weights()
         path = self.run_dir / CHECKPOINT
-        path.parent.mkdir(parents=True, exist_ok=True)
         state = {
             "update": self.update_count,
             "wall_time_s": self.wall_time,
@@ -289,37 +227,15 @@ class Trainer:
                 state["logger"] = self.logger.state_dict()
             except NotImplementedError:
                 pass
-        try:  # a crash mid-save leaves the previous checkpoint intact
-            with atomic_path(path) as tmp:
-                torch.save(state, tmp)
-        except (OSError, RuntimeError) as err:  # ENOSPC surfaces as either
-            raise RunError(
-                f"could not write the checkpoint {path} ({err}); is the disk full? The previous "
-                "checkpoint is intact: free some space and resume."
-            ) from None
+        write_checkpoint(path, state)
         return path
 
     def load_checkpoint(self) -> bool:
+        """Continue from ``checkpoints/last.pt`` if there is one; whether there was."""
         path = self.run_dir / CHECKPOINT
         if not path.exists():
             return False
-        damaged = (
-            f"{path} is not a readable checkpoint (truncated or damaged: {{}}); restore it, or "
-            "delete it to train this run from the start."
-        )
-        try:
-            # weights_only: a checkpoint is data; a crafted pickle must not run code here
-            state = torch.load(path, map_location=self.device, weights_only=True)
-        except pickle.UnpicklingError as err:
-            if not re.search(r"GLOBAL|Unsupported class|__reduce", str(err)):  # not a code object
-                raise RunError(damaged.format(_first_line(err))) from None
-            raise RunError(
-                f"{path} holds objects other than tensors and plain Python data, so it was "
-                "refused (loading it could run arbitrary code). Checkpoints written by this "
-                "version never do; one written by an older version cannot be resumed."
-            ) from err
-        except (RuntimeError, EOFError, OSError, ValueError) as err:
-            raise RunError(damaged.format(_first_line(err))) from None
+        state = read_checkpoint(path, self.device)
         try:
             self.algorithm.load_training_state(state["algorithm"])
             _set_rng_state(state["rng"])
@@ -333,17 +249,11 @@ class Trainer:
                 f"{_first_line(err)}); was the config changed? Delete it to start over."
             ) from None
         self._logger_state = state.get("logger")
-        self._truncate_eval_csv(int(state["eval_rows"]))
-        self._truncate_logger_csvs(self.update_count)
+        rows = truncate_eval_csv(eval_csv(self.run_dir), int(state["eval_rows"]))
+        if rows is not None:
+            self.eval_rows = rows
+        truncate_logger_csvs(self.run_dir, self.update_count)
         return True
-
-    def _truncate_logger_csvs(self, update: int) -> None:
-        # the CSV logger's "step,value" rows written after the checkpoint are redone too
-        for path in (self.run_dir / "logs" / "scalars").glob("**/*.csv"):
-            lines = path.read_text().splitlines()
-            keep = [ln for ln in lines if not ln or int(float(ln.split(",", 1)[0])) <= update]
-            if len(keep) != len(lines):
-                _atomic_write_text(path, "".join(ln + "\n" for ln in keep))
 
     def _rng_state(self) -> dict[str, Any]:
         state = _rng_state()
@@ -375,33 +285,9 @@ class Trainer:
             row[m], row[f"{m}_std"] = summary[m], summary[f"{m}_std"]
         return row
 
-    def _eval_csv(self) -> Path:
-        return self.run_dir / "eval.csv"
-
     def _append_eval(self, row: Mapping[str, Any]) -> None:
         self.eval_rows.append(dict(row))
-        path = self._eval_csv()
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
-            if new:
-                writer.writeheader()
-            writer.writerow({k: row[k] for k in EVAL_COLUMNS})
-
-    def _truncate_eval_csv(self, keep: int) -> None:
-        # rows written after the checkpoint are redone by the resumed run
-        path = self._eval_csv()
-        if not path.exists():
-            return
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))[:keep]
-        self.eval_rows = [
-            {k: (float(v) if k not in ("update", "episodes") else int(v)) for k, v in r.items()}
-            for r in rows
-        ]
-        text = ",".join(EVAL_COLUMNS) + "\n"
-        text += "".join(",".join(r[k] for k in EVAL_COLUMNS) + "\n" for r in rows)
-        _atomic_write_text(path, text)
+        append_eval_row(eval_csv(self.run_dir), row)
 
     def _log_scalars(self, prefix: str, values: Mapping[str, float]) -> None:
         if self.logger is None:
@@ -454,9 +340,11 @@ class Trainer:
                 f"updates={cfg['updates']}."
             )
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self._lock_run_dir()
+        self._lock_handle = lock_run_dir(self.run_dir)  # released at exit (or by finish)
         if not resumed:
-            self._drop_stale_metrics()
+            if drop_leftovers(self.run_dir):
+                self.log(f"{self.run_dir}: no checkpoint to resume from; starting over")
+            self.eval_rows = []
         _dump_yaml(cfg, self.run_dir / "config.yaml")
         self._open_logger()
         if resumed:
@@ -472,43 +360,6 @@ class Trainer:
         )
         self._window = (time.perf_counter(), 0)
         return None
-
-    def _lock_run_dir(self) -> None:
-        """One process per run directory: a second one would interleave its files with ours."""
-        import fcntl
-
-        path = self.run_dir / ".lock"
-        handle = open(path, "a+")  # noqa: SIM115 (held open: the lock lives as long as the file)
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            owner = handle.read().strip() or "another process"
-            handle.close()
-            raise RunError(
-                f"{self.run_dir} is being trained by {owner}; wait for it to finish or "
-                "choose another run_dir."
-            ) from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"pid {os.getpid()} on {platform.node()}\n")
-        handle.flush()
-        self._lock_handle = handle  # released when the process exits (or by finish)
-
-    def _drop_stale_metrics(self) -> None:
-        # a run killed before its first checkpoint starts again from update 0: the
-        # evaluations and logs it wrote would otherwise be repeated
-        stale = [p for p in (self._eval_csv(), self.run_dir / "logs") if p.exists()]
-        for path in stale:
-            if path.is_dir():
-                import shutil
-
-                shutil.rmtree(path)
-            else:
-                path.unlink()
-        if stale:
-            self.log(f"{self.run_dir}: no checkpoint to resume from; starting over")
-        self.eval_rows = []
 
     def _unlock(self) -> None:
         handle = getattr(self, "_lock_handle", None)
@@ -612,10 +463,6 @@ class Trainer:
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         self._unlock()
         return final
-
-
-def _first_line(err: BaseException) -> str:
-    return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
 
 
 class _TensorDictStep:

@@ -1,0 +1,144 @@
+"""Checkpoints of a run: what they hold, writing and reading them, and whether a run may resume.
+
+* :data:`CHECKPOINT`: where a run directory keeps its checkpoint;
+* ``_rng_state`` / ``_set_rng_state``: every random state the training loop
+  consumes (torch, numpy, Python, CUDA), as tensors and plain Python data
+  only, so :func:`read_checkpoint` can load with ``weights_only=True``;
+* :func:`write_checkpoint` (atomic: a crash or a full disk keeps the previous
+  one) and :func:`read_checkpoint` (a damaged file or one holding code objects
+  is a :class:`~torchrl_gofar.training.RunError` saying what to do);
+* :func:`check_resumable`: whether the run directory's ``config.yaml`` lets
+  this config start, resume or report the run;
+* :func:`truncate_logger_csvs`: rolling the CSV logger back to a checkpoint.
+
+The :class:`~torchrl_gofar.training.Trainer` builds and restores the
+checkpoint's content (:meth:`~torchrl_gofar.training.Trainer.save_checkpoint`,
+:meth:`~torchrl_gofar.training.Trainer.load_checkpoint`).
+"""
+
+from __future__ import annotations
+
+import pickle
+import random
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchrl_gofar._atomic import atomic_path
+from torchrl_gofar.training.config import RESUMABLE_CHANGES, ConfigError, config_differences
+from torchrl_gofar.training.run_dir import RunError, _atomic_write_text, _load_yaml
+
+__all__ = [
+    "CHECKPOINT",
+    "check_resumable",
+    "read_checkpoint",
+    "truncate_logger_csvs",
+    "write_checkpoint",
+]
+
+CHECKPOINT = Path("checkpoints") / "last.pt"
+
+
+def _rng_state() -> dict[str, Any]:
+    # numpy's key array as a tensor: the checkpoint then holds only tensors and plain
+    # Python data, which torch.load(weights_only=True) reads without running pickled code
+    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002 (third-party code may use the legacy global RNG)
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": (name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached),
+        "python": random.getstate(),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    keys = keys.numpy().astype(np.uint32)
+    np.random.set_state((name, keys, pos, has_gauss, cached))  # noqa: NPY002
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+
+
+def write_checkpoint(path: Path, state: Mapping[str, Any]) -> None:
+    """``torch.save(state)`` to ``path`` atomically; a failed write keeps the previous checkpoint."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:  # a crash mid-save leaves the previous checkpoint intact
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+    except (OSError, RuntimeError) as err:  # ENOSPC surfaces as either
+        raise RunError(
+            f"could not write the checkpoint {path} ({err}); is the disk full? The previous "
+            "checkpoint is intact: free some space and resume."
+        ) from None
+
+
+def read_checkpoint(path: Path, device: torch.device) -> dict[str, Any]:
+    """The checkpoint at ``path``, loaded onto ``device`` as data only (``weights_only=True``)."""
+    damaged = (
+        f"{path} is not a readable checkpoint (truncated or damaged: {{}}); restore it, or "
+        "delete it to train this run from the start."
+    )
+    try:
+        # weights_only: a checkpoint is data; a crafted pickle must not run code here
+        return torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if not re.search(r"GLOBAL|Unsupported class|__reduce", str(err)):  # not a code object
+            raise RunError(damaged.format(_first_line(err))) from None
+        raise RunError(
+            f"{path} holds objects other than tensors and plain Python data, so it was "
+            "refused (loading it could run arbitrary code). Checkpoints written by this "
+            "version never do; one written by an older version cannot be resumed."
+        ) from err
+    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        raise RunError(damaged.format(_first_line(err))) from None
+
+
+def check_resumable(cfg: dict[str, Any], run_dir: Path) -> None:
+    """Refuse ``cfg`` if ``run_dir`` holds another run, or a run it may not resume.
+
+    A new directory passes (``resume=true`` on one starts the run). Without
+    ``resume``, the same finished run passes with ``cfg["resume"]`` set to
+    ``True``, so that it is reported instead of retrained.
+    """
+    saved = run_dir / "config.yaml"
+    if not saved.exists():  # a new run (resume=true on a new directory starts one)
+        return
+    old = _load_yaml(saved)
+    if not cfg["resume"]:
+        same = not [d for d in config_differences(old, cfg) if d not in ("resume", "progress")]
+        if same and (run_dir / "final.json").exists():
+            cfg["resume"] = True  # the same finished run: report it instead of retraining
+            return
+        raise RunError(
+            f"run directory {str(run_dir)!r} already holds a run: pass resume=true to "
+            "continue it, or choose another run_dir."
+        )
+    diffs = [d for d in config_differences(old, cfg) if not d.startswith(RESUMABLE_CHANGES)]
+    if cfg["lr_schedule"] != "constant" and old.get("updates") != cfg["updates"]:
+        diffs.append("updates (the lr schedule decays over it)")
+    if diffs:
+        raise ConfigError(
+            f"cannot resume {run_dir}: the config differs in {diffs} (only "
+            f"{list(RESUMABLE_CHANGES)} may change on resume)."
+        )
+
+
+def truncate_logger_csvs(run_dir: Path, update: int) -> None:
+    """Drop the CSV logger's ``step,value`` rows after ``update``: the resumed run redoes them."""
+    for path in (run_dir / "logs" / "scalars").glob("**/*.csv"):
+        lines = path.read_text().splitlines()
+        keep = [ln for ln in lines if not ln or int(float(ln.split(",", 1)[0])) <= update]
+        if len(keep) != len(lines):
+            _atomic_write_text(path, "".join(ln + "\n" for ln in keep))
