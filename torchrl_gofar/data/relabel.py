@@ -45,6 +45,10 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.envs.transforms import Transform
 
+# goal sources in the order of the mixture probabilities (``goal_source`` indexes it;
+# new ones are appended): the contract with the losses, in the bottom layer
+from torchrl_gofar.goal_sources import STRATEGIES
+
 if TYPE_CHECKING:
     from torchrl.data import ReplayBuffer, TensorStorage
 
@@ -52,9 +56,6 @@ if TYPE_CHECKING:
 
 __all__ = ["HindsightRelabel", "STRATEGIES"]
 
-#: goal sources, in the order of the mixture probabilities (``goal_source`` indexes
-#: it; new sources are appended, so the indices of the others never change)
-STRATEGIES = ("current", "future", "final", "episode", "random", "geometric")
 _CURRENT, _FUTURE, _FINAL, _EPISODE, _RANDOM, _GEOMETRIC = range(6)
 
 GoalFn = Callable[[Tensor, Tensor], Tensor]

@@ -1,9 +1,14 @@
-"""Pieces shared by the losses: nested-key helpers and the TD(0) gamma estimator."""
+"""Pieces shared by the losses: nested-key helpers, the transition keys every TD loss
+reads, the TD(0) gamma estimator and the actor / critic calls of the Q-learning losses."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
 from torchrl.objectives.value import ValueEstimatorBase
@@ -86,6 +91,25 @@ def require_batch_keys(loss: LossModule, optional: tuple = TORCHRL_OPTIONAL_KEYS
     return loss
 
 
+@dataclass
+class TransitionKeys:
+    """The transition keys of every TD loss here (a base of their ``_AcceptedKeys``).
+
+    Attributes:
+        action (NestedKey): the data action (also the key a deterministic actor
+            writes and a critic reads). Defaults to ``"action"``.
+        reward (NestedKey): the reward, read under ``"next"``. Defaults to ``"reward"``.
+        done (NestedKey): the done flag, read under ``"next"``. Defaults to ``"done"``.
+        terminated (NestedKey): the termination flag, read under ``"next"``;
+            masks the bootstrap. Defaults to ``"terminated"``.
+    """
+
+    action: NestedKey = "action"
+    reward: NestedKey = "reward"
+    done: NestedKey = "done"
+    terminated: NestedKey = "terminated"
+
+
 class TD0GammaMixin:
     """``make_value_estimator`` for losses whose estimator only supplies gamma and masks.
 
@@ -126,6 +150,73 @@ class TD0GammaMixin:
             **hyperparams,
         )
         return self
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                value=self._estimator_value_key(),
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    def _gamma(self) -> torch.Tensor:
+        # not a ``gamma`` attribute: TorchRL's dispatch_value_estimator reads that one
+        return self.value_estimator.gamma
+
+
+class ActorCriticMixin:
+    """Actor and critic calls of the Q-learning losses (WGCSL, ActionableModel).
+
+    Expects ``actor_network`` / ``qvalue_network`` functional parameters (and
+    their targets when ``delay_actor`` / ``delay_qvalue``), ``target_bounds``
+    and the critic's output key from ``_estimator_value_key``.
+    """
+
+    def _critic_state_keys(self) -> list[NestedKey]:
+        action = as_tuple(self.tensor_keys.action)
+        return [k for k in self.qvalue_network.in_keys if as_tuple(k) != action]
+
+    def _act(
+        self, tensordict: TensorDictBase, params: TensorDictBase, deterministic: bool = False
+    ) -> torch.Tensor:
+        td = tensordict.select(*self.actor_network.in_keys)
+        with params.to_module(self.actor_network, preserve_module_state=False):
+            if deterministic:
+                with set_exploration_type(ExplorationType.DETERMINISTIC):
+                    self.actor_network(td)
+            else:
+                self.actor_network(td)
+        return td.get(self.tensor_keys.action)
+
+    def _q(
+        self, tensordict: TensorDictBase, action: torch.Tensor, params: TensorDictBase
+    ) -> torch.Tensor:
+        td = tensordict.select(*self._critic_state_keys())
+        td.set(self.tensor_keys.action, action)
+        with params.to_module(self.qvalue_network, preserve_module_state=False):
+            self.qvalue_network(td)
+        return td.get(self._estimator_value_key())
+
+    def _bootstrap_params(self) -> tuple[TensorDictBase, TensorDictBase]:
+        """(actor, critic) parameters of the bootstrap: the targets where delayed."""
+        actor = self.target_actor_network_params if self.delay_actor else self.actor_network_params
+        critic = (
+            self.target_qvalue_network_params if self.delay_qvalue else self.qvalue_network_params
+        )
+        return actor, critic
+
+    def bounds(self) -> tuple[float | None, float | None] | None:
+        """The TD-target clamp in use: ``(-1/(1-gamma), 0)`` for ``target_bounds="auto"``."""
+        if self.target_bounds is None:
+            return None
+        if self.target_bounds == "auto":
+            return (-1.0 / (1.0 - float(self._gamma())), 0.0)
+        return tuple(None if b is None else float(b) for b in self.target_bounds)
+
+    def _clamp(self, target: torch.Tensor) -> torch.Tensor:
+        return clamp_target(target, self.target_bounds, self._gamma())
 
 
 class LazyInKeysMixin:

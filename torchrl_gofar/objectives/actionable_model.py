@@ -28,25 +28,24 @@ from torchrl.objectives.utils import (
     distance_loss,
 )
 
-from torchrl_gofar.data.relabel import STRATEGIES
+from torchrl_gofar.goal_sources import RANDOM_GOAL_SOURCE
 from torchrl_gofar.objectives._common import (
+    ActorCriticMixin,
     LazyInKeysMixin,
     TD0GammaMixin,
+    TransitionKeys,
     _check_reduction,
     as_tuple,
-    clamp_target,
     flat_key,
     join_key,
 )
 
 __all__ = ["ActionableModelLoss"]
 
-#: ``goal_source`` value of the relabel transform's random (chained) goals
-RANDOM_GOAL_SOURCE = STRATEGIES.index("random")
 _CHAIN_TARGETS = ("next_q", "td")
 
 
-class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
+class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""TorchRL implementation of the ActionableModel baseline of the GoFAR paper.
 
     Actionable Models: Chebotar et al., "Actionable Models: Unsupervised Offline
@@ -165,25 +164,18 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(TransitionKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+        ``.set_keys(key_name=key_value)`` and their default values: ``action``,
+        ``reward``, ``done``, ``terminated`` (see ``TransitionKeys``) and
 
         Attributes:
             state_action_value (NestedKey): where the critic writes
                 ``Q(s, a, g)``. Defaults to ``"state_action_value"``.
-            action (NestedKey): the data action, also the key the actor writes
-                and the critic reads. Defaults to ``"action"``.
-            reward (NestedKey): the reward, read under ``"next"``.
-                Defaults to ``"reward"``.
-            done (NestedKey): the done flag, read under ``"next"``.
-                Defaults to ``"done"``.
-            terminated (NestedKey): the termination flag, read under
-                ``"next"``; masks the bootstrap. Defaults to ``"terminated"``.
             goal_source (NestedKey): int64 ``[*B]`` index into
-                :data:`~torchrl_gofar.data.relabel.STRATEGIES`, written by the
+                :data:`~torchrl_gofar.goal_sources.STRATEGIES`, written by the
                 relabel transform; read when ``goal_chaining``.
                 Defaults to ``"goal_source"``.
             random_action (NestedKey): optional ``[*B, N, action_dim]`` random
@@ -194,10 +186,6 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         """
 
         state_action_value: NestedKey = "state_action_value"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
         goal_source: NestedKey = "goal_source"
         random_action: NestedKey = "random_action"
         priority: NestedKey = "td_error"
@@ -286,16 +274,6 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     def _estimator_value_key(self) -> NestedKey:
         return self.tensor_keys.state_action_value
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                value=self.tensor_keys.state_action_value,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
-        self._set_in_keys()
-
     def _set_in_keys(self) -> None:
         obs_keys = [*self.actor_network.in_keys, *self._critic_state_keys()]
         keys = [
@@ -309,10 +287,6 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         if self.goal_chaining:
             keys.append(self.tensor_keys.goal_source)
         self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
-
-    def _critic_state_keys(self) -> list[NestedKey]:
-        action = as_tuple(self.tensor_keys.action)
-        return [k for k in self.qvalue_network.in_keys if as_tuple(k) != action]
 
     def _check_keys(self, tensordict: TensorDictBase) -> None:
         missing = self._missing_keys(
@@ -332,32 +306,7 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
                 "networks' in_keys." + hint
             )
 
-    # -- value estimator ------------------------------------------------------------
-
-    def bounds(self) -> tuple[float | None, float | None] | None:
-        """The target clamp in use: ``(-1/(1-gamma), 0)`` for ``target_bounds="auto"``."""
-        if self.target_bounds == "auto":
-            gamma = float(self.value_estimator.gamma)
-            return (-1.0 / (1.0 - gamma), 0.0)
-        return self.target_bounds
-
-    def _clamp(self, target: Tensor) -> Tensor:
-        return clamp_target(target, self.target_bounds, self.value_estimator.gamma)
-
     # -- pieces -----------------------------------------------------------------------
-    def _q(self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
-        td = tensordict.select(*self._critic_state_keys())
-        td.set(self.tensor_keys.action, action)
-        with params.to_module(self.qvalue_network, preserve_module_state=False):
-            self.qvalue_network(td)
-        return td.get(self.tensor_keys.state_action_value)
-
-    def _pi(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
-        td = tensordict.select(*self.actor_network.in_keys)
-        with params.to_module(self.actor_network, preserve_module_state=False):
-            self.actor_network(td)
-        return td.get(self.tensor_keys.action)
-
     def chain_mask(self, tensordict: TensorDictBase) -> Tensor | None:
         """``[*B, 1]`` bool: rows given the chained target (``None`` without goal chaining)."""
         if not self.goal_chaining:
@@ -369,13 +318,8 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     def target_value(self, tensordict: TensorDictBase) -> Tensor:
         """``[*B, 1]`` clamped targets (TD target, chained target on chained rows)."""
         next_td = tensordict.get("next")
-        actor_params = (
-            self.target_actor_network_params if self.delay_actor else self.actor_network_params
-        )
-        q_params = (
-            self.target_qvalue_network_params if self.delay_qvalue else self.qvalue_network_params
-        )
-        next_action = self._pi(next_td, actor_params)
+        actor_params, q_params = self._bootstrap_params()
+        next_action = self._act(next_td, actor_params)
         next_q = self._q(next_td, next_action, q_params)
         td_target = self.value_estimator.value_estimate(tensordict, next_value=next_q)
         chain = self.chain_mask(tensordict)
@@ -438,7 +382,7 @@ class ActionableModelLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
 
     def actor_loss(self, tensordict: TensorDictBase) -> Tensor:
         """DDPG's ``-E[Q(s, pi(s, g), g)]``, the critic's parameters detached."""
-        action = self._pi(tensordict, self.actor_network_params)
+        action = self._act(tensordict, self.actor_network_params)
         q = self._q(tensordict, action, self.qvalue_network_params.detach())
         return self._reduce_loss(-q.reshape(tensordict.batch_size), tensordict)
 

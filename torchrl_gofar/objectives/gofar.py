@@ -30,6 +30,7 @@ from torchrl_gofar.divergences import FDivergence, get_divergence
 from torchrl_gofar.objectives._common import (
     LazyInKeysMixin,
     TD0GammaMixin,
+    TransitionKeys,
     _check_reduction,
     as_tuple,
     flat_key,
@@ -243,32 +244,22 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(TransitionKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+        ``.set_keys(key_name=key_value)`` and their default values: ``action``,
+        ``reward``, ``done``, ``terminated`` (see ``TransitionKeys``) and
 
         Attributes:
             value (NestedKey): where the value network writes ``V(s; g)``.
                 Defaults to ``"state_value"``.
-            action (NestedKey): the data action. Defaults to ``"action"``.
-            reward (NestedKey): the reward, read under ``"next"``.
-                Defaults to ``"reward"``.
-            done (NestedKey): the done flag, read under ``"next"``.
-                Defaults to ``"done"``.
-            terminated (NestedKey): the termination flag, read under
-                ``"next"``; masks ``V(s')``. Defaults to ``"terminated"``.
             initial (NestedKey): the sub-tensordict holding initial states
                 (with their goals) for the ``(1 - gamma) E[V(s0; g)]`` term.
                 Defaults to ``"initial"``.
         """
 
         value: NestedKey = "state_value"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
         initial: NestedKey = "initial"
 
     tensor_keys: _AcceptedKeys
@@ -355,16 +346,6 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         )
 
     # -- keys -----------------------------------------------------------------
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                value=self.tensor_keys.value,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
-        self._set_in_keys()
-
     def _set_in_keys(self) -> None:
         keys = [
             self.tensor_keys.action,

@@ -20,15 +20,15 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torch import Tensor
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import distance_loss
 
 from torchrl_gofar.objectives._common import (
+    ActorCriticMixin,
     LazyInKeysMixin,
     TD0GammaMixin,
+    TransitionKeys,
     as_tuple,
-    clamp_target,
     flat_key,
     join_key,
 )
@@ -45,7 +45,7 @@ __all__ = ["WGCSLLoss"]
 _ADVANTAGES = ("policy", "data")
 
 
-class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
+class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""Weighted goal-conditioned supervised learning (WGCSL; Yang et al., ICLR 2022).
 
     Presented in "Rethinking Goal-conditioned Supervised Learning and Its
@@ -134,33 +134,22 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(TransitionKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+        ``.set_keys(key_name=key_value)`` and their default values: ``action``,
+        ``reward``, ``done``, ``terminated`` (see ``TransitionKeys``) and
 
         Attributes:
-            action (NestedKey): the data action (read by the critic, written
-                by the actor). Defaults to ``"action"``.
             value (NestedKey): where the critic writes ``Q``.
                 Defaults to ``"state_action_value"``.
-            reward (NestedKey): the reward, read under ``"next"``.
-                Defaults to ``"reward"``.
-            done (NestedKey): the done flag, read under ``"next"``.
-                Defaults to ``"done"``.
-            terminated (NestedKey): the termination flag, read under
-                ``"next"``; masks ``Q(s')``. Defaults to ``"terminated"``.
             goal_offset (NestedKey): steps from the transition to its goal
                 (int, ``[*batch]``; ``< 0`` for kept goals). Defaults to
                 ``"goal_offset"``.
         """
 
-        action: NestedKey = "action"
         value: NestedKey = "state_action_value"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
         goal_offset: NestedKey = "goal_offset"
 
     tensor_keys: _AcceptedKeys
@@ -228,16 +217,6 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         )
 
     # -- keys -----------------------------------------------------------------
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                value=self.tensor_keys.value,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
-        self._set_in_keys()
-
     @property
     def _optional_keys(self) -> tuple:
         # terminated falls back to done, as in TorchRL's TD estimators
@@ -264,48 +243,13 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
 
     # -- value estimator ---------------------------------------------------------
 
-    def _gamma(self) -> Tensor:
-        # not a ``gamma`` attribute: TorchRL's dispatch_value_estimator reads that one
-        return self.value_estimator.gamma
-
-    def bounds(self) -> tuple[float, float] | None:
-        """The TD-target clamp in use: ``(-1/(1-gamma), 0)`` for ``"auto"``."""
-        if self.target_bounds is None:
-            return None
-        if self.target_bounds == "auto":
-            return (-1.0 / (1.0 - float(self._gamma())), 0.0)
-        low, high = self.target_bounds
-        return (float(low), float(high))
-
-    # -- pieces -------------------------------------------------------------------
-    def _act(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
-        td = tensordict.select(*self.actor_network.in_keys)
-        with params.to_module(self.actor_network, preserve_module_state=False):
-            with set_exploration_type(ExplorationType.DETERMINISTIC):
-                self.actor_network(td)
-        return td.get(self.tensor_keys.action)
-
-    def _q(self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
-        keys = [k for k in self.qvalue_network.in_keys if k != self.tensor_keys.action]
-        td = tensordict.select(*keys)
-        td.set(self.tensor_keys.action, action)
-        with params.to_module(self.qvalue_network, preserve_module_state=False):
-            self.qvalue_network(td)
-        return td.get(self.tensor_keys.value)
-
     @torch.no_grad()
     def td_target(self, tensordict: TensorDictBase) -> Tensor:
         """``clip(r + gamma (1 - terminated) Q_target(s', pi_target(s')), low, high)``, ``[*batch, 1]``."""
         next_td = tensordict.get("next")
-        actor_params = (
-            self.target_actor_network_params if self.delay_actor else self.actor_network_params
-        )
-        q_params = (
-            self.target_qvalue_network_params if self.delay_qvalue else self.qvalue_network_params
-        )
-        next_q = self._q(next_td, self._act(next_td, actor_params), q_params)
-        target = self.value_estimator.value_estimate(tensordict, next_value=next_q)
-        return clamp_target(target, self.target_bounds, self._gamma())
+        actor_params, q_params = self._bootstrap_params()
+        next_q = self._q(next_td, self._act(next_td, actor_params, deterministic=True), q_params)
+        return self._clamp(self.value_estimator.value_estimate(tensordict, next_value=next_q))
 
     def qvalue_loss(self, tensordict: TensorDictBase, target: Tensor) -> tuple[Tensor, Tensor]:
         """``(loss_qvalue, Q(s, a))``: the TD loss on the data action."""
@@ -320,7 +264,7 @@ class WGCSLLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         if self.advantage_type == "data":
             baseline = q_data
         else:
-            action = self._act(tensordict, self.actor_network_params)
+            action = self._act(tensordict, self.actor_network_params, deterministic=True)
             baseline = self._q(tensordict, action, self.qvalue_network_params)
         return (target - baseline.detach()).squeeze(-1)
 

@@ -1,0 +1,70 @@
+"""The package's layers import downward only (docs/architecture.md's diagram).
+
+Every ``torchrl_gofar`` import in every module (module level or inside a
+function) is read from the source and checked against the layer ranks below:
+a module may import its own package and lower layers, never a higher one.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_gofar"
+
+#: layer rank of each top-level part of the package (lower: more basic)
+RANKS = {
+    "_atomic": 0,
+    "goal_sources": 0,
+    "divergences": 0,
+    "divergence_checks": 0,
+    "networks": 1,
+    "tabular": 1,
+    "objectives": 2,
+    "envs": 2,
+    "_ray": 2,
+    "evaluation": 3,
+    "data": 3,
+    "online": 4,
+    "online_her": 4.5,  # the re-exporting shim of torchrl_gofar.online
+    "training": 5,
+    "planning": 6,
+    "__init__": 7,
+}
+
+
+def _imports(path: Path) -> set[str]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "torchrl_gofar" and len(parts) > 1:
+                found.add(parts[1])
+    return found
+
+
+def test_every_part_of_the_package_has_a_layer():
+    parts = {p.stem if p.is_file() else p.name for p in PACKAGE.iterdir()}
+    parts = {p for p in parts if not p.startswith(("__pycache__", ".")) and p != "configs"}
+    assert parts <= set(RANKS), sorted(parts - set(RANKS))
+
+
+def test_layers_import_downward_only():
+    violations = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        part = path.relative_to(PACKAGE).parts[0].removesuffix(".py")
+        if part == "configs":
+            continue
+        for target in _imports(path) - {part}:
+            if RANKS[target] > RANKS[part] or (
+                RANKS[target] == RANKS[part]
+                and {part, target} != {"divergences", "divergence_checks"}
+                and RANKS[part] > 0
+            ):
+                violations.append(f"{path.relative_to(PACKAGE)} imports torchrl_gofar.{target}")
+    assert not violations, violations
