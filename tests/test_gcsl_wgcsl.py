@@ -108,6 +108,25 @@ def test_gcsl_mse_equals_hand_formula():
     torch.testing.assert_close(out["loss_actor"], expected)
 
 
+def test_gcsl_equals_torchrls_bc_loss_times_the_action_dim():
+    """GCSL on relabelled goals is TorchRL's BCLoss (l2) summed over action dims.
+
+    We keep GCSLLoss for what BCLoss does not give here: the public code's
+    per-sample sum over action dims (BCLoss averages them), the goal keys, the
+    TorchRL loss mask and a probabilistic actor's tanh-normal NLL under the
+    same ``loss_actor`` name; the numbers are BCLoss's, checked here.
+    """
+    from torchrl.objectives import BCLoss
+
+    data = _batch()
+    gcsl = GCSLLoss(_linear_actor())(data.clone())["loss_actor"]
+    bc = BCLoss(_linear_actor(), loss_function="l2")(data.clone())["loss_bc"]
+    torch.testing.assert_close(gcsl, bc * ACT)
+    per_sample = GCSLLoss(_linear_actor(), reduction="none")(data.clone())["loss_actor"]
+    bc_none = BCLoss(_linear_actor(), loss_function="l2", reduction="none")(data.clone())
+    torch.testing.assert_close(per_sample, bc_none["loss_bc"].reshape(B, ACT).sum(-1))
+
+
 def test_gcsl_nll_equals_tanh_normal_log_prob():
     actor = make_actor(OBS, GOAL, ACT, hidden=(8,), probabilistic=True)
     loss = GCSLLoss(actor)
