@@ -648,3 +648,23 @@ def test_training_diagnostics_figure(tmp_path):
     paths = plot_training_diagnostics(runs, tmp_path / "out")
     assert [p.name for p in paths] == ["diagnostics_FetchPush.png"]  # FetchReach: no GoFAR logs
     assert paths[0].stat().st_size > 10_000
+
+
+def test_one_evaluation_per_run_gets_readable_axes():
+    """A lone point is not centred in a 5% range; success always spans [0, 1]."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from torchrl_gofar.training.report_plots import readable_limits
+
+    fig = Figure()
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.plot([10_000], [0.3], marker="o")
+    readable_limits(ax, "success_rate")
+    assert ax.get_xlim() == (0.0, 11_000.0) and ax.get_ylim() == (-0.03, 1.03)
+    other = fig.add_subplot(2, 1, 2)
+    other.plot([0, 5_000, 10_000], [0.1, 0.2, 0.15])
+    before = other.get_xlim()
+    readable_limits(other, "final_distance")
+    assert other.get_xlim() == before  # several points: matplotlib's own range

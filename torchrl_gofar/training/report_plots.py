@@ -77,6 +77,21 @@ def _figure(panels: int) -> tuple[Any, Any]:
     return fig, fig.subplots(1, panels, squeeze=False)[0]
 
 
+def readable_limits(ax: Any, metric: str) -> None:
+    """Axis ranges a reader can use even for one evaluation per run.
+
+    Matplotlib centres a lone point in a range of a few percent of its value
+    (a 10k-update point shows 9,500-10,500 and a success of 0.30 shows
+    0.28-0.32); the update axis then starts at 0, and a success rate always
+    spans [0, 1].
+    """
+    xs = np.concatenate([line.get_xdata() for line in ax.get_lines()] or [np.zeros(0)])
+    if len(np.unique(xs)) == 1:
+        ax.set_xlim(0, max(float(xs[0]) * 1.1, 1.0))
+    if metric == "success_rate":
+        ax.set_ylim(-0.03, 1.03)
+
+
 def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
 
@@ -148,6 +163,7 @@ def plot_learning_curves(
         for ax, metric in zip(axes, metrics, strict=True):
             for label, group in groups.items():
                 _plot_curve(ax, group, metric, colors[label])
+            readable_limits(ax, metric)
             ax.set_xlabel("gradient updates")
             ax.set_title(METRIC_TITLES[metric])
             ax.grid(alpha=0.3)
