@@ -17,27 +17,23 @@ GoFAR code's; they live in one place, ``torchrl_gofar/configs/algorithm/*.yaml``
 
 from __future__ import annotations
 
-import itertools
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
-from torchrl.objectives import LossModule, SoftUpdate
+from torch import nn
+from torchrl.objectives import LossModule
 
 from torchrl_gofar.envs.registry import GoalTask
 from torchrl_gofar.networks import (
-    InputNormalizer,
     make_actor,
     make_qvalue,
     make_value,
     xavier_init_,
 )
 from torchrl_gofar.training.defaults import algorithm_defaults
+from torchrl_gofar.training.offline_algorithm import OfflineAlgorithm, _adam  # noqa: F401
 from torchrl_gofar.training.schema import ALGORITHM_RULES, check
 
 __all__ = [
@@ -70,240 +66,6 @@ class AlgorithmSpec:
     defaults: Mapping[str, Any]
     builder: Callable[..., OfflineAlgorithm]
     per_task: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
-
-
-class OfflineAlgorithm(nn.Module):
-    """Losses, optimisers and target updates of one method, as one ``nn.Module``.
-
-    Args:
-        name: the method's name.
-        loss: the main TorchRL loss; every ``loss_*`` output it returns is
-            summed (each term's gradient reaches only its own networks, so one
-            optimiser with a parameter group per network is the same as one
-            optimiser per network) except those in ``exclude_terms``.
-        policy: the module to evaluate (its deterministic mode).
-        param_groups: ``[(parameters, lr), ...]`` for the main optimiser.
-        relabel: :class:`~torchrl_gofar.data.HindsightRelabel` keyword arguments.
-        discriminator_loss: optional goal discriminator loss (GoFAR); trained
-            one step per update on the same batch, before the main loss, as
-            the public code does.
-        reward: optional module that rewrites ``("next", "reward")`` before
-            the main loss (GoFAR's discriminator reward).
-        discriminator_lr: learning rate of the discriminator's optimiser.
-        discriminator_cycle: ``None`` (default): one discriminator step at the
-            start of every :meth:`update`, on the update's batch. An integer
-            ``n``: the public code's cadence, ``n`` discriminator steps, each on
-            its own batch, before every ``n`` updates; the training loop
-            provides those batches (:meth:`discriminator_due`,
-            :meth:`discriminator_step`) and :meth:`update` skips the step.
-        target_tau: SoftUpdate's ``tau`` (``1 - polyak``); ``None`` for no
-            target networks.
-        target_update_every: apply the soft update once every this many updates.
-        exclude_terms: ``loss_*`` outputs that are reported but not optimised.
-    """
-
-    def __init__(
-        self,
-        name: str,
-        loss: LossModule,
-        policy: TensorDictModuleBase,
-        param_groups: list[tuple[list[nn.Parameter], float]],
-        relabel: Mapping[str, Any],
-        *,
-        discriminator_loss: LossModule | None = None,
-        reward: nn.Module | None = None,
-        discriminator_lr: float = 5e-4,
-        discriminator_cycle: int | None = None,
-        target_tau: float | None = None,
-        target_update_every: int = 1,
-        exclude_terms: tuple[str, ...] = (),
-    ) -> None:
-        super().__init__()
-        self.name = name
-        self.loss = loss
-        self.policy = policy
-        self.relabel = dict(relabel)
-        self.discriminator_loss = discriminator_loss
-        self.reward = reward
-        self.exclude_terms = tuple(exclude_terms)
-        if discriminator_cycle is not None and int(discriminator_cycle) < 1:
-            raise ValueError(f"discriminator_cycle must be >= 1, got {discriminator_cycle}.")
-        self.discriminator_cycle = (
-            int(discriminator_cycle)
-            if discriminator_cycle is not None and discriminator_loss is not None
-            else None
-        )
-        self._last_discriminator: TensorDictBase | None = None
-        groups = [{"params": list(p), "lr": lr} for p, lr in param_groups]
-        groups = [g for g in groups if g["params"]]
-        covered = {id(p) for g in groups for p in g["params"]}
-        trainable = [p for p in loss.parameters() if p.requires_grad]
-        missing = [p for p in trainable if id(p) not in covered]
-        if missing:  # never train a network silently at a default rate
-            raise ValueError(f"{name}: {len(missing)} loss parameters are in no optimiser group.")
-        self.optimizer = _adam(groups)
-        self.discriminator_optimizer = (
-            _adam([{"params": list(discriminator_loss.parameters()), "lr": discriminator_lr}])
-            if discriminator_loss is not None
-            else None
-        )
-        self._target_tau = target_tau
-        self._build_spec: tuple[str, GoalTask, dict] | None = None  # set by build_algorithm
-        self.target_updater: SoftUpdate | None = None
-        # TorchRL's SoftUpdate reads the parameters' storages when built, which a
-        # build on the meta device has not got: there it comes with materialize()
-        if target_tau is not None and not self.is_meta:
-            self.target_updater = SoftUpdate(loss, tau=target_tau)
-        self.target_update_every = int(target_update_every)
-        self.set_lr_schedule("constant")
-
-    @property
-    def is_meta(self) -> bool:
-        """Whether the method was built on the ``meta`` device (shapes only, no storage)."""
-        return any(t.is_meta for t in itertools.chain(self.parameters(), self.buffers()))
-
-    def materialize(
-        self, device: torch.device | str = "cpu", state_dict: Mapping[str, Tensor] | None = None
-    ) -> OfflineAlgorithm:
-        """The same method, built again on ``device``, from a build on the ``meta`` device.
-
-        A meta build has every shape and no storage (to count parameters or plan
-        memory before allocating). This builds the method again from the same
-        name, task and hyper-parameters with fresh (identity) normalisers and,
-        with ``state_dict`` (e.g. a checkpoint's ``"algorithm"`` entry), loads
-        it. A new object: TorchRL's functional parameters cannot be moved off
-        ``meta`` in place (``to_empty`` fails inside ``TensorDictParams``, and
-        the policy and the loss would stop sharing storage).
-
-        Examples:
-            >>> import torch
-            >>> from torchrl_gofar.envs import get_task
-            >>> from torchrl_gofar.networks import InputNormalizer
-            >>> from torchrl_gofar.training import build_algorithm
-            >>> task = get_task("FetchReach")
-            >>> with torch.device("meta"):
-            ...     norms = (InputNormalizer(task.obs_dim), InputNormalizer(task.goal_dim))
-            ...     algo = build_algorithm("gofar", task, norms, {"hidden": [32]})
-            >>> algo.is_meta, algo.target_updater is None
-            (True, True)
-            >>> real = algo.materialize("cpu")
-            >>> real.is_meta, real.target_updater is not None
-            (False, True)
-        """
-        if not self.is_meta:
-            raise ValueError("materialize() is for a method built on the meta device.")
-        if self._build_spec is None:
-            raise ValueError("materialize() needs a method made by build_algorithm().")
-        name, task, params = self._build_spec
-        norms = {m.dim: m for m in self.modules() if isinstance(m, InputNormalizer)}
-        with torch.device(device):
-            normalizers = tuple(
-                InputNormalizer(dim, clip=norms[dim].clip, eps=norms[dim].eps)
-                for dim in (task.obs_dim, task.goal_dim)
-            )
-            algo = build_algorithm(name, task, normalizers, params)
-        if state_dict is not None:
-            algo.load_state_dict(state_dict)
-        return algo
-
-    # ------------------------------------------------------------------ schedule
-    def _optimizers(self) -> list[torch.optim.Optimizer]:
-        return [o for o in (self.optimizer, self.discriminator_optimizer) if o is not None]
-
-    def set_lr_schedule(self, kind: str = "constant", total_updates: int | None = None) -> None:
-        """Scale every optimiser's learning rates by ``factor(step / total_updates)``.
-
-        ``"constant"`` (1), ``"cosine"`` (``(1 + cos(pi t)) / 2``) or ``"linear"``
-        (``1 - t``): both decay to 0 at ``total_updates``. The rate is a
-        function of the step alone, so a resumed run follows the same schedule.
-        """
-        if kind not in ("constant", "cosine", "linear"):
-            raise ValueError(f"unknown lr schedule {kind!r}")
-        if kind != "constant" and not (total_updates and total_updates > 0):
-            raise ValueError(f"lr schedule {kind!r} needs total_updates > 0")
-        self.lr_schedule, self.total_updates = kind, total_updates
-        self._base_lrs = [[g["lr"] for g in o.param_groups] for o in self._optimizers()]
-
-    def _apply_lr_schedule(self, step: int) -> None:
-        if self.lr_schedule == "constant":
-            return
-        t = min(step / self.total_updates, 1.0)
-        factor = (1 + math.cos(math.pi * t)) / 2 if self.lr_schedule == "cosine" else 1 - t
-        for opt, bases in zip(self._optimizers(), self._base_lrs, strict=True):
-            for group, base in zip(opt.param_groups, bases, strict=True):
-                group["lr"] = base * factor
-
-    # ------------------------------------------------------------------ training
-    def discriminator_step(self, batch: TensorDictBase) -> TensorDictBase | None:
-        """One discriminator step on ``batch`` (``None`` for methods without one)."""
-        if self.discriminator_loss is None:
-            return None
-        out = self.discriminator_loss(batch)
-        total = sum(v for k, v in out.items() if k.startswith("loss_"))
-        self.discriminator_optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.discriminator_optimizer.step()
-        self._last_discriminator = out.detach()
-        return out
-
-    def discriminator_due(self, step: int) -> int:
-        """How many discriminator steps, on their own batches, come before update ``step``."""
-        cycle = self.discriminator_cycle
-        return cycle if cycle is not None and step % cycle == 0 else 0
-
-    def main_losses(self, batch: TensorDictBase) -> tuple[Tensor, TensorDictBase]:
-        if self.reward is not None:
-            with torch.no_grad():
-                batch = self.reward(batch)
-        out = self.loss(batch)
-        terms = [v for k, v in out.items() if k.startswith("loss_") and k not in self.exclude_terms]
-        return sum(terms), out
-
-    def update(self, batch: TensorDictBase, step: int) -> dict[str, Tensor]:
-        """One gradient update on a relabelled batch; ``step`` counts from 0.
-
-        Returns detached scalars (losses and the losses' diagnostics) without
-        reading them on the host, so the caller decides when to sync.
-        """
-        self._apply_lr_schedule(step)
-        if self.discriminator_cycle is None:
-            self.discriminator_step(batch)
-        disc = self._last_discriminator
-        total, out = self.main_losses(batch)
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.optimizer.step()
-        if self.target_updater is not None and (step + 1) % self.target_update_every == 0:
-            self.target_updater.step()
-        stats = {k: v.detach() for k, v in out.items() if v.numel() == 1}
-        if disc is not None:
-            stats.update({f"discriminator/{k}": v.detach() for k, v in disc.items()})
-        return stats
-
-    # ------------------------------------------------------------------ state
-    def training_state(self) -> dict[str, Any]:
-        """Everything :meth:`load_training_state` needs to continue bit for bit."""
-        state = {"modules": self.state_dict(), "optimizer": self.optimizer.state_dict()}
-        if self.discriminator_optimizer is not None:
-            state["discriminator_optimizer"] = self.discriminator_optimizer.state_dict()
-        return state
-
-    def load_training_state(self, state: Mapping[str, Any]) -> None:
-        self.load_state_dict(state["modules"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self.discriminator_optimizer is not None:
-            self.discriminator_optimizer.load_state_dict(state["discriminator_optimizer"])
-
-
-def _adam(groups: list[dict[str, Any]]) -> torch.optim.Adam:
-    """Adam with the fused kernel: one call for all tensors and no ``.item()`` per step.
-
-    Same update as the for-loop Adam to float rounding; measured on FetchPush
-    shapes (1 CPU thread): 0.52 ms per step vs 1.30 ms (for-loop) and 1.38 ms
-    (foreach). The fused kernel needs float parameters on CPU / CUDA; it is
-    also what a captured CUDA graph needs (no host sync in the step).
-    """
-    return torch.optim.Adam(groups, fused=True)
 
 
 # --------------------------------------------------------------------------- relabelling
