@@ -19,6 +19,7 @@ RANKS = {
     "divergences": 0,
     "divergence_checks": 0,
     "networks": 1,
+    "networks_normalizer": 0.5,  # below networks, which re-exports it
     "tabular": 1,
     "objectives": 2,
     "envs": 2,

@@ -65,6 +65,27 @@ import torch
 
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetError, EpisodicDataset
+
+# The oracle rollout lives in ogbench_rollout; all its names stay importable from here.
+from torchrl_gofar.data.ogbench_rollout import (  # noqa: F401
+    _BAR_EVERY,
+    _GRIPPER_ALWAYS_CLOSED,
+    _HEALTH_MARGIN,
+    _KINDS,
+    _MAX_ATTEMPTS,
+    _NOISE_SMOOTHING,
+    _ORACLES,
+    _SEGMENT_DT,
+    _env_kwargs,
+    _episode_seeds,
+    _generate_chunk,
+    _GlobalNumpyRandom,
+    _healthy,
+    _make_data_collection_env,
+    _make_oracles,
+    _run_episode,
+    _spec,
+)
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
 __all__ = [
@@ -81,266 +102,12 @@ DATASET_TYPES = ("play", "noisy", "random")
 PLAY_EPISODE_LENGTH = 1000
 #: default ``noise`` per dataset type (plan noise scale / Gaussian action std).
 _DEFAULT_NOISE = {"play": 0.1, "noisy": 0.2, "random": 0.0}
-#: ``PlanOracle`` defaults (ogbench 1.2.2) used for "play".
-_SEGMENT_DT = 0.4
-_NOISE_SMOOTHING = 0.5
-#: a cube is "out of the workspace" beyond OGBench's workspace bounds +- this (m),
-#: the margin of OGBench's own instability check in ``SceneEnv.post_step``.
-_HEALTH_MARGIN = 0.2
-_MAX_ATTEMPTS = 20
-#: progress-bar update period (steps).
-_BAR_EVERY = 100
 #: threshold (m) above which a cube counts as moved in :func:`play_stats`
 #: (OGBench's success tolerance).
 _MOVED_TOL = 0.04
 
-_ORACLES = {
-    # dataset type -> sub-task kind -> (module, class)
-    "play": {
-        "cube": ("ogbench.manipspace.oracles.plan.cube_plan", "CubePlanOracle"),
-        "button": ("ogbench.manipspace.oracles.plan.button_plan", "ButtonPlanOracle"),
-        "drawer": ("ogbench.manipspace.oracles.plan.drawer_plan", "DrawerPlanOracle"),
-        "window": ("ogbench.manipspace.oracles.plan.window_plan", "WindowPlanOracle"),
-    },
-    "noisy": {
-        "cube": ("ogbench.manipspace.oracles.markov.cube_markov", "CubeMarkovOracle"),
-        "button": ("ogbench.manipspace.oracles.markov.button_markov", "ButtonMarkovOracle"),
-        "drawer": ("ogbench.manipspace.oracles.markov.drawer_markov", "DrawerMarkovOracle"),
-        "window": ("ogbench.manipspace.oracles.markov.window_markov", "WindowMarkovOracle"),
-    },
-}
-#: sub-task kinds each env draws (``set_new_target``).
-_KINDS = {
-    "OGBench-cube-single": ("cube",),
-    "OGBench-scene": ("cube", "button", "drawer", "window"),
-    "OGBench-puzzle-3x3": ("button",),
-}
-#: The puzzle keeps the gripper closed while pressing (OGBench's puzzle env
-#: closes it during its own goal-settling steps); the scene opens it between
-#: presses (the oracles' default).
-_GRIPPER_ALWAYS_CLOSED = {"OGBench-puzzle-3x3": True, "OGBench-scene": False}
-
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _spec(task: GoalTask):
-    from torchrl_gofar.envs.ogbench_tasks import _SPECS
-
-    try:
-        return _SPECS[task.name]
-    except KeyError:
-        raise ValueError(f"{task.name!r} is not an OGBench task ({', '.join(_SPECS)}).") from None
-
-
-class _GlobalNumpyRandom:
-    """Run code that draws from ``np.random.*`` with a private, seeded state.
-
-    OGBench's oracles call ``np.random.uniform`` / ``np.random.normal``; this
-    context swaps numpy's global legacy generator state for the private one on
-    entry and back on exit, so the draws are seeded and the caller's global
-    state is unchanged.
-    """
-
-    def __init__(self, seed: int) -> None:
-        self._state = np.random.RandomState(seed).get_state()  # noqa: NPY002
-        self._saved = None
-
-    def __enter__(self):
-        self._saved = np.random.get_state()  # noqa: NPY002
-        np.random.set_state(self._state)  # noqa: NPY002
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._state = np.random.get_state()  # noqa: NPY002
-        np.random.set_state(self._saved)  # noqa: NPY002
-
-
-def _env_kwargs(task: GoalTask) -> dict[str, Any]:
-    """OGBench's registered constructor kwargs, in ``mode="data_collection"``."""
-    import gymnasium
-    import ogbench  # noqa: F401  (registers the gymnasium ids)
-
-    kwargs = dict(gymnasium.spec(_spec(task).env_id).kwargs)
-    kwargs.update(mode="data_collection", terminate_at_goal=False)
-    return kwargs
-
-
-def _make_data_collection_env(task: GoalTask):
-    """OGBench's raw env class for ``task`` in ``mode="data_collection"``.
-
-    The class and its kwargs come from OGBench's gymnasium registration; no
-    TimeLimit or other wrapper is applied (episode lengths are ours).
-    """
-    from torchrl_gofar.envs.ogbench_tasks import _import_class
-
-    return _import_class(_spec(task).class_path)(**_env_kwargs(task))
-
-
-def _make_oracles(task: GoalTask, env, dataset_type: str, noise: float) -> dict[str, Any]:
-    import importlib
-
-    oracles = {}
-    for kind in _KINDS[task.name]:
-        module, name = _ORACLES[dataset_type][kind]
-        cls = getattr(importlib.import_module(module), name)
-        kwargs: dict[str, Any] = {"env": env}
-        if dataset_type == "play":
-            kwargs.update(segment_dt=_SEGMENT_DT, noise=noise, noise_smoothing=_NOISE_SMOOTHING)
-        if kind == "button":
-            kwargs["gripper_always_closed"] = _GRIPPER_ALWAYS_CLOSED[task.name]
-        oracles[kind] = cls(**kwargs)
-    return oracles
-
-
-def _healthy(ob: np.ndarray, info: Mapping[str, Any], bounds: np.ndarray) -> bool:
-    if not np.isfinite(ob).all():
-        return False
-    pos = info.get("privileged/block_0_pos")
-    if pos is None:
-        return True
-    return bool(
-        np.all(pos > bounds[0] - _HEALTH_MARGIN) and np.all(pos < bounds[1] + _HEALTH_MARGIN)
-    )
-
-
-def _episode_seeds(seed: int, episode: int, attempt: int) -> tuple[int, int, int]:
-    env_seed, oracle_seed, noise_seed = np.random.SeedSequence(
-        [seed, episode, attempt]
-    ).generate_state(3)
-    return int(env_seed), int(oracle_seed), int(noise_seed)
-
-
-def _run_episode(
-    task: GoalTask,
-    env,
-    oracles: dict[str, Any],
-    achieved: Callable[[dict], np.ndarray],
-    length: int,
-    seeds: tuple[int, int, int],
-    dataset_type: str,
-    noise: float,
-    with_state: bool,
-    bar: Callable[[int], None] | None = None,
-) -> dict[str, Any] | None:
-    """One episode of ``length`` steps; ``None`` if the simulation went unhealthy.
-
-    ``bar(n)`` is told of progress every ``_BAR_EVERY`` steps (and of the
-    steps rolled back when an episode is discarded).
-    """
-    env_seed, oracle_seed, noise_seed = seeds
-    rng = _GlobalNumpyRandom(oracle_seed)
-    action_rng = np.random.default_rng(noise_seed)
-    bounds = env.unwrapped._workspace_bounds
-    ob, info = env.reset(seed=env_seed)
-    obs = np.empty((length + 1, task.obs_dim), np.float32)
-    ags = np.empty((length + 1, task.goal_dim), np.float64)
-    acts = np.empty((length, task.action_dim), np.float32)
-    states: dict[str, list] = {"qpos": [], "qvel": [], "button_states": []}
-
-    def record(t, ob, info):
-        obs[t] = ob
-        ags[t] = achieved(info)
-        if with_state:
-            states["qpos"].append(np.asarray(info["qpos"], np.float32))
-            states["qvel"].append(np.asarray(info["qvel"], np.float32))
-            if "button_states" in info:
-                states["button_states"].append(np.asarray(info["button_states"], np.int64))
-
-    record(0, ob, info)
-    subtasks: dict[str, list[int]] = {}  # kind -> [finished, succeeded]
-    kind = str(info.get("privileged/target_task", ""))
-    oracle = None
-    if dataset_type != "random":
-        oracle = oracles[kind]
-        with rng:
-            oracle.reset(ob, info)
-    for t in range(length):
-        if oracle is None:
-            action = action_rng.uniform(-1.0, 1.0, task.action_dim)
-        else:
-            # The shipped oracles draw only in ``reset`` (where their plan and
-            # final arm pose are sampled), so ``select_action`` runs unswapped
-            # (the swap costs ~0.1 ms); the tests check that the caller's
-            # global numpy state is untouched by a whole generation.
-            action = np.asarray(oracle.select_action(ob, info), np.float64)
-            if dataset_type == "noisy" and noise > 0:
-                action = action + action_rng.normal(0.0, noise, action.shape)
-        # The stored action is exactly the one executed.
-        action = np.clip(action, -1.0, 1.0).astype(np.float32)
-        acts[t] = action
-        ob, _, _, _, info = env.step(action)
-        if not _healthy(ob, info, bounds):
-            if bar is not None:
-                bar(-(t - t % _BAR_EVERY))
-            return None
-        record(t + 1, ob, info)
-        if bar is not None and (t + 1) % _BAR_EVERY == 0:
-            bar(_BAR_EVERY)
-        if oracle is not None and oracle.done:
-            stats = subtasks.setdefault(kind, [0, 0])
-            stats[0] += 1
-            stats[1] += int(bool(info["success"]))
-            if t + 1 < length:
-                ob, info = env.unwrapped.set_new_target()
-                kind = str(info["privileged/target_task"])
-                oracle = oracles[kind]
-                with rng:
-                    oracle.reset(ob, info)
-    if bar is not None and length % _BAR_EVERY:
-        bar(length % _BAR_EVERY)
-    episode = {"obs": obs, "ag": ags.astype(np.float32), "actions": acts, "subtasks": subtasks}
-    if with_state:
-        for key, rows in states.items():
-            if rows:
-                episode[key] = np.stack(rows)
-    return episode
-
-
-def _generate_chunk(
-    task_name: str,
-    seed: int,
-    episodes: list[tuple[int, int]],
-    dataset_type: str,
-    noise: float,
-    with_state: bool,
-    bar=None,
-) -> list[dict[str, Any]]:
-    """Generate ``episodes`` (a list of ``(episode index, length)``) in this process."""
-    import ogbench  # noqa: F401  (registers the OGBench tasks' gymnasium ids)
-
-    import torchrl_gofar.envs  # noqa: F401  (registers the tasks)
-
-    torch.set_num_threads(1)
-    task = get_task(task_name)
-    env = _make_data_collection_env(task)
-    oracles = _make_oracles(task, env, dataset_type, noise) if dataset_type != "random" else {}
-    achieved = _spec(task).achieved
-    out = []
-    for index, length in episodes:
-        for attempt in range(_MAX_ATTEMPTS):
-            ep = _run_episode(
-                task,
-                env,
-                oracles,
-                achieved,
-                length,
-                _episode_seeds(seed, index, attempt),
-                dataset_type,
-                noise,
-                with_state,
-                bar,
-            )
-            if ep is not None:
-                ep["attempts"] = attempt + 1
-                out.append(ep)
-                break
-        else:
-            raise RuntimeError(
-                f"{task_name} episode {index}: the simulation went unhealthy in "
-                f"{_MAX_ATTEMPTS} attempts."
-            )
-    return out
 
 
 def _write_npz(path: Path, episodes: list[dict[str, Any]], with_state: bool, overwrite: bool):
@@ -365,6 +132,190 @@ def _write_npz(path: Path, episodes: list[dict[str, Any]], with_state: bool, ove
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **arrays)
     return path
+
+
+def _checked_arguments(
+    task: str | GoalTask,
+    num_transitions: int,
+    seed: int,
+    dataset_type: str,
+    noise: float | None,
+    episode_length: int,
+    path: str | os.PathLike | None,
+    npz_path: str | os.PathLike | None,
+    overwrite: bool,
+) -> tuple[GoalTask, int, int, float]:
+    """Validate the arguments: ``(task, num_transitions, episode_length, noise)``."""
+    task = get_task(task)
+    _spec(task)
+    if dataset_type not in DATASET_TYPES:
+        raise ValueError(f"dataset_type must be one of {DATASET_TYPES}, got {dataset_type!r}.")
+    if isinstance(num_transitions, bool) or int(num_transitions) < 1:
+        raise ValueError(f"num_transitions must be a positive integer, got {num_transitions!r}.")
+    if isinstance(seed, bool) or int(seed) < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}.")
+    if int(episode_length) < 1:
+        raise ValueError(f"episode_length must be positive, got {episode_length!r}.")
+    num_transitions, episode_length = int(num_transitions), int(episode_length)
+    noise = float(_DEFAULT_NOISE[dataset_type] if noise is None else noise)
+    if noise < 0 or not math.isfinite(noise):
+        raise ValueError(f"noise must be a finite number >= 0, got {noise!r}.")
+    for out in (path, npz_path):
+        if out is not None and Path(out).exists() and not overwrite:
+            raise FileExistsError(f"{out} already exists; pass overwrite=True to replace it.")
+    return task, num_transitions, episode_length, noise
+
+
+def _episode_plan(num_transitions: int, episode_length: int) -> list[tuple[int, int]]:
+    """``(episode index, length)`` pairs: full episodes, the last shortened to fit."""
+    num_episodes = -(-num_transitions // episode_length)
+    lengths = [episode_length] * num_episodes
+    lengths[-1] = num_transitions - episode_length * (num_episodes - 1)
+    return list(enumerate(lengths))
+
+
+def _generate_in_pool(
+    task_name: str,
+    seed: int,
+    plan: list[tuple[int, int]],
+    dataset_type: str,
+    noise: float,
+    with_state: bool,
+    workers: int,
+    advance: Callable[[int], None],
+) -> list[dict[str, Any]]:
+    """The episodes of ``plan`` from ``workers`` spawned processes, in episode order."""
+    num_episodes = len(plan)
+    # contiguous chunks, a few per worker, reassembled in episode order
+    n_chunks = min(num_episodes, 4 * workers)
+    bounds = np.linspace(0, num_episodes, n_chunks + 1).round().astype(int)
+    chunks = [plan[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    ctx = mp.get_context("spawn")  # fresh interpreters: no forked simulator state
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [
+            pool.submit(_generate_chunk, task_name, seed, c, dataset_type, noise, with_state)
+            for c in chunks
+        ]
+        episodes = []
+        for c, fut in zip(chunks, futures, strict=True):
+            episodes.extend(fut.result())
+            advance(sum(n for _, n in c))
+    return episodes
+
+
+def _generate_episodes(
+    task: GoalTask,
+    seed: int,
+    plan: list[tuple[int, int]],
+    dataset_type: str,
+    noise: float,
+    with_state: bool,
+    num_workers: int,
+    progress: bool,
+) -> tuple[list[dict[str, Any]], int, float]:
+    """The episodes of ``plan`` (in order), the number of workers used and the seconds taken."""
+    num_transitions = sum(n for _, n in plan)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_transitions, unit="tr", desc=f"generate {task.name} {dataset_type}")
+    start = time.perf_counter()
+
+    def advance(n: int) -> None:
+        if bar is not None:
+            bar.update(n)
+
+    try:
+        workers = max(1, min(int(num_workers), len(plan)))
+        if workers == 1:
+            episodes = _generate_chunk(
+                task.name, seed, plan, dataset_type, noise, with_state, advance
+            )
+        else:
+            episodes = _generate_in_pool(
+                task.name, seed, plan, dataset_type, noise, with_state, workers, advance
+            )
+    finally:
+        if bar is not None:
+            bar.close()
+    return episodes, workers, time.perf_counter() - start
+
+
+def _subtask_totals(episodes: list[dict[str, Any]]) -> dict[str, list[int]]:
+    """Sub-task kind -> ``[finished, succeeded]`` summed over the episodes."""
+    subtasks: dict[str, list[int]] = {}
+    for ep in episodes:
+        for kind, (finished, ok) in ep["subtasks"].items():
+            acc = subtasks.setdefault(kind, [0, 0])
+            acc[0] += finished
+            acc[1] += ok
+    return subtasks
+
+
+def _generation_metadata(
+    task: GoalTask,
+    seed: int,
+    dataset_type: str,
+    noise: float,
+    episode_length: int,
+    num_episodes: int,
+    episodes: list[dict[str, Any]],
+    seconds: float,
+    workers: int,
+    metadata: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """The dataset metadata (how it was generated), JSON-clean, updated with ``metadata``."""
+    subtasks = _subtask_totals(episodes)
+    spec = _spec(task)
+    meta: dict[str, Any] = {
+        "policy": (
+            f"OGBench {dataset_type} oracles" if dataset_type != "random" else "uniform random"
+        ),
+        "seeds": {"base": seed, "episode_seed": "numpy SeedSequence([seed, episode, attempt])"},
+        "source": {
+            "format": "ogbench-oracle-generated",
+            "generator": "torchrl_gofar.data.ogbench_generate",
+            "env": f"{spec.class_path} (gymnasium id {spec.env_id})",
+            "env_kwargs": _env_kwargs(task),
+            "dataset_type": dataset_type,
+            "oracles": (
+                {k: _ORACLES[dataset_type][k][1] for k in _KINDS[task.name]}
+                if dataset_type != "random"
+                else {}
+            ),
+            "noise": noise,
+            "noise_smoothing": _NOISE_SMOOTHING if dataset_type == "play" else None,
+            "segment_dt": _SEGMENT_DT if dataset_type == "play" else None,
+            "gripper_always_closed": _GRIPPER_ALWAYS_CLOSED.get(task.name),
+            "episode_length": episode_length,
+            "num_episodes": num_episodes,
+            "discarded_episodes": int(sum(ep["attempts"] - 1 for ep in episodes)),
+            "subtasks": {
+                k: {"finished": v[0], "succeeded": v[1]} for k, v in sorted(subtasks.items())
+            },
+            "desired_goal": "the episode's final achieved goal",
+        },
+        "task_source": task.source,
+        "generation_seconds": round(seconds, 1),
+        "workers": workers,
+    }
+    meta.update(metadata or {})
+    # JSON-clean (numpy scalars) before it reaches the dataset metadata
+    return json.loads(json.dumps(meta, default=lambda o: o.item() if hasattr(o, "item") else o))
+
+
+def _episode_records(episodes: list[dict[str, Any]]) -> list[dict[str, np.ndarray]]:
+    """:meth:`EpisodicDataset.from_episode_list` records; the goal is the final achieved goal."""
+    return [
+        {
+            "obs": ep["obs"],
+            "ag": ep["ag"],
+            "g": np.repeat(ep["ag"][-1:], len(ep["actions"]), axis=0),
+            "actions": ep["actions"],
+        }
+        for ep in episodes
+    ]
 
 
 # --------------------------------------------------------------------------- public API
@@ -493,121 +444,29 @@ def generate_ogbench_dataset(
         and ``is_success`` from the task's ``reward_fn`` / ``success_fn``,
         episode ends truncated.
     """
-    task = get_task(task)
-    _spec(task)
-    if dataset_type not in DATASET_TYPES:
-        raise ValueError(f"dataset_type must be one of {DATASET_TYPES}, got {dataset_type!r}.")
-    if isinstance(num_transitions, bool) or int(num_transitions) < 1:
-        raise ValueError(f"num_transitions must be a positive integer, got {num_transitions!r}.")
-    if isinstance(seed, bool) or int(seed) < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}.")
-    if int(episode_length) < 1:
-        raise ValueError(f"episode_length must be positive, got {episode_length!r}.")
-    num_transitions, episode_length = int(num_transitions), int(episode_length)
-    noise = float(_DEFAULT_NOISE[dataset_type] if noise is None else noise)
-    if noise < 0 or not math.isfinite(noise):
-        raise ValueError(f"noise must be a finite number >= 0, got {noise!r}.")
-    for out in (path, npz_path):
-        if out is not None and Path(out).exists() and not overwrite:
-            raise FileExistsError(f"{out} already exists; pass overwrite=True to replace it.")
-    num_episodes = -(-num_transitions // episode_length)
-    lengths = [episode_length] * num_episodes
-    lengths[-1] = num_transitions - episode_length * (num_episodes - 1)
-    plan = list(enumerate(lengths))
+    task, num_transitions, episode_length, noise = _checked_arguments(
+        task, num_transitions, seed, dataset_type, noise, episode_length, path, npz_path, overwrite
+    )
+    plan = _episode_plan(num_transitions, episode_length)
     with_state = npz_path is not None and npz_state
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=num_transitions, unit="tr", desc=f"generate {task.name} {dataset_type}")
-    start = time.perf_counter()
-
-    def advance(n: int) -> None:
-        if bar is not None:
-            bar.update(n)
-
-    try:
-        workers = max(1, min(int(num_workers), num_episodes))
-        if workers == 1:
-            episodes = _generate_chunk(
-                task.name, seed, plan, dataset_type, noise, with_state, advance
-            )
-        else:
-            # contiguous chunks, a few per worker, reassembled in episode order
-            n_chunks = min(num_episodes, 4 * workers)
-            bounds = np.linspace(0, num_episodes, n_chunks + 1).round().astype(int)
-            chunks = [plan[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-            ctx = mp.get_context("spawn")  # fresh interpreters: no forked simulator state
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = [
-                    pool.submit(
-                        _generate_chunk, task.name, seed, c, dataset_type, noise, with_state
-                    )
-                    for c in chunks
-                ]
-                episodes = []
-                for c, fut in zip(chunks, futures, strict=True):
-                    episodes.extend(fut.result())
-                    advance(sum(n for _, n in c))
-    finally:
-        if bar is not None:
-            bar.close()
-    seconds = time.perf_counter() - start
-
-    subtasks: dict[str, list[int]] = {}
-    for ep in episodes:
-        for kind, (finished, ok) in ep["subtasks"].items():
-            acc = subtasks.setdefault(kind, [0, 0])
-            acc[0] += finished
-            acc[1] += ok
-    spec = _spec(task)
-    meta: dict[str, Any] = {
-        "policy": (
-            f"OGBench {dataset_type} oracles" if dataset_type != "random" else "uniform random"
-        ),
-        "seeds": {"base": seed, "episode_seed": "numpy SeedSequence([seed, episode, attempt])"},
-        "source": {
-            "format": "ogbench-oracle-generated",
-            "generator": "torchrl_gofar.data.ogbench_generate",
-            "env": f"{spec.class_path} (gymnasium id {spec.env_id})",
-            "env_kwargs": _env_kwargs(task),
-            "dataset_type": dataset_type,
-            "oracles": (
-                {k: _ORACLES[dataset_type][k][1] for k in _KINDS[task.name]}
-                if dataset_type != "random"
-                else {}
-            ),
-            "noise": noise,
-            "noise_smoothing": _NOISE_SMOOTHING if dataset_type == "play" else None,
-            "segment_dt": _SEGMENT_DT if dataset_type == "play" else None,
-            "gripper_always_closed": _GRIPPER_ALWAYS_CLOSED.get(task.name),
-            "episode_length": episode_length,
-            "num_episodes": num_episodes,
-            "discarded_episodes": int(sum(ep["attempts"] - 1 for ep in episodes)),
-            "subtasks": {
-                k: {"finished": v[0], "succeeded": v[1]} for k, v in sorted(subtasks.items())
-            },
-            "desired_goal": "the episode's final achieved goal",
-        },
-        "task_source": task.source,
-        "generation_seconds": round(seconds, 1),
-        "workers": workers,
-    }
-    meta.update(metadata or {})
-    # JSON-clean (numpy scalars) before it reaches the dataset metadata
-    meta = json.loads(json.dumps(meta, default=lambda o: o.item() if hasattr(o, "item") else o))
+    episodes, workers, seconds = _generate_episodes(
+        task, seed, plan, dataset_type, noise, with_state, num_workers, progress
+    )
+    meta = _generation_metadata(
+        task,
+        seed,
+        dataset_type,
+        noise,
+        episode_length,
+        len(plan),
+        episodes,
+        seconds,
+        workers,
+        metadata,
+    )
     if not episodes:  # pragma: no cover - num_transitions >= 1
         raise DatasetError("no episodes generated.")
-    records = [
-        {
-            "obs": ep["obs"],
-            "ag": ep["ag"],
-            "g": np.repeat(ep["ag"][-1:], len(ep["actions"]), axis=0),
-            "actions": ep["actions"],
-        }
-        for ep in episodes
-    ]
+    records = _episode_records(episodes)
     dataset = EpisodicDataset.from_episode_list(records, task=task, metadata=meta)
     if npz_path is not None:
         _write_npz(Path(npz_path), episodes, with_state, overwrite)

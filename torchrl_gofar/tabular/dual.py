@@ -29,6 +29,7 @@ zero-mean-gradient subspace), while ``d*`` and the policy are unique.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -122,6 +123,77 @@ def _newton_polish(fn, V: Tensor, gmax: float, gtol: float, max_steps: int):
     return V, gmax, steps
 
 
+def _initial_value(value_init: Array | None, X: int, device: torch.device) -> Tensor:
+    """The float64 ``[X]`` starting point (zeros by default), a leaf requiring grad."""
+    if value_init is None:
+        V = torch.zeros(X, dtype=torch.float64, device=device)
+    else:
+        V = _f64(value_init, device, "value_init").clone()
+        if tuple(V.shape) != (X,):
+            raise ValueError(f"value_init must have shape [X] = {(X,)}; got {tuple(V.shape)}.")
+    V.requires_grad_(True)
+    return V
+
+
+def _lbfgs_phase(
+    fn: Callable[[Tensor], Tensor], V: Tensor, gtol: float, max_iter: int, history_size: int
+) -> tuple[float, int]:
+    """Minimise ``fn`` with L-BFGS, updating the leaf ``V`` in place.
+
+    Runs in chunks of at most 500 iterations until ``max |grad| <= gtol`` or
+    ``max_iter`` iterations; a chunk that does not decrease ``fn`` restarts
+    the optimiser (a stale curvature history), at most twice. Returns the
+    final ``max |grad|`` and the number of iterations.
+
+    Raises:
+        ValueError: ``V`` or ``fn(V)`` diverged (the dual is unbounded below).
+    """
+
+    def make_optimizer() -> torch.optim.LBFGS:
+        # tolerance_change=0: only the gradient test (or the budget) stops it.
+        return torch.optim.LBFGS(
+            [V],
+            lr=1.0,
+            max_iter=chunk,
+            max_eval=2 * chunk,
+            tolerance_grad=gtol,
+            tolerance_change=0.0,
+            history_size=history_size,
+            line_search_fn="strong_wolfe",
+        )
+
+    def closure() -> Tensor:
+        opt.zero_grad()
+        loss = fn(V)
+        loss.backward()
+        return loss
+
+    chunk = min(500, max_iter)
+    opt = make_optimizer()
+    loss, g = _value_and_grad(fn, V)
+    gmax = float(g.abs().max())
+    iterations, restarts = 0, 0
+    while gmax > gtol and iterations < max_iter:
+        before, start = loss, opt.state[V].get("n_iter", 0)
+        opt.step(closure)
+        iterations += opt.state[V].get("n_iter", 0) - start
+        loss, g = _value_and_grad(fn, V)
+        gmax = float(g.abs().max())
+        if not (bool(torch.isfinite(V).all()) and abs(loss) < float("inf")):
+            raise ValueError(
+                "The GoFAR dual is unbounded below (V diverged): no occupancy "
+                "supported by d_O satisfies the flow constraints (insufficient coverage)."
+            )
+        if loss >= before and gmax > gtol:
+            # No decrease: either a stale curvature history (restart) or, near
+            # the optimum, changes in J below float64 resolution (polish below).
+            if restarts >= 2:
+                break
+            restarts += 1
+            opt = make_optimizer()
+    return gmax, iterations
+
+
 def tabular_dual_objective(
     V: Array,
     P: Array,
@@ -207,60 +279,13 @@ def gofar_tabular_dual(
     if not (gtol > 0 and int(max_iter) >= 1 and int(history_size) >= 1):
         raise ValueError("gtol must be positive; max_iter and history_size at least 1.")
     X = P_.shape[0]
-    if value_init is None:
-        V = torch.zeros(X, dtype=torch.float64, device=P_.device)
-    else:
-        V = _f64(value_init, P_.device, "value_init").clone()
-        if tuple(V.shape) != (X,):
-            raise ValueError(f"value_init must have shape [X] = {(X,)}; got {tuple(V.shape)}.")
-    V.requires_grad_(True)
+    V = _initial_value(value_init, X, P_.device)
 
     def fn(v: Tensor) -> Tensor:
         return _objective(P_, d, mu0_, R_, gamma, div, v)
 
-    def make_optimizer() -> torch.optim.LBFGS:
-        # tolerance_change=0: only the gradient test (or the budget) stops it.
-        return torch.optim.LBFGS(
-            [V],
-            lr=1.0,
-            max_iter=chunk,
-            max_eval=2 * chunk,
-            tolerance_grad=gtol,
-            tolerance_change=0.0,
-            history_size=history_size,
-            line_search_fn="strong_wolfe",
-        )
-
-    def closure() -> Tensor:
-        opt.zero_grad()
-        loss = fn(V)
-        loss.backward()
-        return loss
-
     # Phase 1: L-BFGS does the global work.
-    chunk = min(500, max_iter)
-    opt = make_optimizer()
-    loss, g = _value_and_grad(fn, V)
-    gmax = float(g.abs().max())
-    iterations, restarts = 0, 0
-    while gmax > gtol and iterations < max_iter:
-        before, start = loss, opt.state[V].get("n_iter", 0)
-        opt.step(closure)
-        iterations += opt.state[V].get("n_iter", 0) - start
-        loss, g = _value_and_grad(fn, V)
-        gmax = float(g.abs().max())
-        if not (bool(torch.isfinite(V).all()) and abs(loss) < float("inf")):
-            raise ValueError(
-                "The GoFAR dual is unbounded below (V diverged): no occupancy "
-                "supported by d_O satisfies the flow constraints (insufficient coverage)."
-            )
-        if loss >= before and gmax > gtol:
-            # No decrease: either a stale curvature history (restart) or, near
-            # the optimum, changes in J below float64 resolution (polish below).
-            if restarts >= 2:
-                break
-            restarts += 1
-            opt = make_optimizer()
+    gmax, iterations = _lbfgs_phase(fn, V, gtol, max_iter, history_size)
 
     # Phase 2: near the optimum the line search cannot resolve J any more
     # (|dJ| ~ |grad|^2 / curvature < eps |J|), but the gradient still carries
