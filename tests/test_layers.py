@@ -69,3 +69,29 @@ def test_layers_import_downward_only():
             ):
                 violations.append(f"{path.relative_to(PACKAGE)} imports torchrl_gofar.{target}")
     assert not violations, violations
+
+
+#: docs/architecture.md's size rule: a module holds one concept, a function one step
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 600, 80
+
+
+def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    first = node.body[0]
+    has_doc = isinstance(first, ast.Expr) and isinstance(
+        getattr(first, "value", None), ast.Constant
+    )
+    start = first.end_lineno + 1 if has_doc and isinstance(first.value.value, str) else node.lineno
+    return node.end_lineno - start + 1
+
+
+def test_modules_and_functions_stay_small():
+    too_long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        text = path.read_text()
+        if text.count("\n") > MAX_MODULE_LINES:
+            too_long.append(f"{path.relative_to(PACKAGE)}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if _body_lines(node) > MAX_FUNCTION_LINES:
+                    too_long.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name}")
+    assert not too_long, too_long
