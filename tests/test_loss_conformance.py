@@ -111,18 +111,13 @@ def test_reduction(built, reduction):
 RANDOM_DRAWS = {"am", "cql"}
 
 
-#: TorchRL 0.14.1's own losses, built unchanged by make_iql_loss / make_cql_loss
-TORCHRL_MASK_GAPS = {
-    "iql": "IQLLoss.qvalue_loss selects its keys before _reduce_loss and drops the mask",
-    "cql": "CQLLoss's loss_cql depends on the content of masked transitions",
-}
+#: make_iql_loss / make_cql_loss cut a masked batch to its kept rows (TorchRL 0.14.1's
+#: IQLLoss drops the mask in its value loss, CQLLoss's regulariser reads masked rows)
 
 
 def test_the_loss_mask_is_honoured(built):
     """Masked transitions change nothing, whatever they hold; kept ones count as a subset."""
     name, loss, batch, _ = built
-    if name in TORCHRL_MASK_GAPS:
-        pytest.xfail(f"TorchRL 0.14.1: {TORCHRL_MASK_GAPS[name]}")
     keep = torch.arange(batch.batch_size[0]) % 3 != 0
     masked = batch.clone()
     masked.set(("collector", "mask"), keep)

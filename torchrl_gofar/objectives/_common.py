@@ -79,13 +79,33 @@ def check_batch(tensordict, in_keys, name: str, optional: tuple = ()) -> None:
 TORCHRL_OPTIONAL_KEYS = (("next", "action"), "priority_weight")
 
 
+#: TorchRL's loss-mask key (``LossModule``'s ``_loss_mask_key`` default)
+LOSS_MASK_KEY = ("collector", "mask")
+
+
 def require_batch_keys(loss: LossModule, optional: tuple = TORCHRL_OPTIONAL_KEYS) -> LossModule:
-    """Check every batch given to a TorchRL loss we build (a forward pre-hook)."""
+    """Check every batch given to a TorchRL loss we build, and honour the loss mask.
+
+    A forward pre-hook. TorchRL 0.14.1's IQL / CQL losses do not fully honour
+    ``("collector", "mask")`` (IQL's value loss selects its keys before
+    reducing, CQL's regulariser reads masked rows), so a masked batch is cut to
+    its kept rows first: masked transitions then change nothing, whatever they
+    hold, and the result is the kept subset's.
+    """
 
     def hook(module, args, kwargs):
         td = args[0] if args else next(iter(kwargs.values()), None)
-        if td is not None and hasattr(td, "batch_size"):
-            check_batch(td, module.in_keys, type(module).__name__, optional)
+        if td is None or not hasattr(td, "batch_size"):
+            return None
+        mask = td.get(LOSS_MASK_KEY, None)
+        if mask is not None:
+            td = td[mask.reshape(td.batch_size).bool()].exclude(LOSS_MASK_KEY)
+            if args:
+                args = (td, *args[1:])
+            else:
+                kwargs = {**kwargs, next(iter(kwargs)): td}
+        check_batch(td, module.in_keys, type(module).__name__, optional)
+        return (args, kwargs) if mask is not None else None
 
     loss.register_forward_pre_hook(hook, with_kwargs=True)
     return loss
