@@ -284,7 +284,9 @@ def test_an_interrupted_experiment_resumes_and_skips_finished_trials(ray_cluster
     )
     first, second = (storage / "FetchReach" / "gcsl" / f"seed{s}" for s in (0, 1))
     try:
-        deadline = time.monotonic() + 120
+        # generous: on a loaded 2-core machine (CI beside training runs) the first trial
+        # took over 120 s; the check is that it finishes, not how fast
+        deadline = time.monotonic() + 400
         # one trial at a time: the second starts once Tune has recorded the first as done
         while not (second / "stdout.log").exists():
             alive = time.monotonic() < deadline and driver.poll() is None
