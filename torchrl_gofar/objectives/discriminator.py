@@ -49,6 +49,7 @@ from torchrl_gofar.objectives.discriminator_math import (
 from torchrl_gofar.objectives.discriminator_network import (
     _discriminator_input_keys,
     _discriminator_logits,
+    _flat_goal_pairs,
     _missing_key_error,
     make_goal_discriminator,
 )
@@ -310,20 +311,11 @@ class GoalDiscriminatorLoss(LossModule):
         (both ``[*batch, goal_dim]``) and returns the entries listed in
         :attr:`out_keys`.
         """
-        achieved_goal = self._get_input(tensordict, "achieved_goal")
-        goal = self._get_input(tensordict, "desired_goal")
-        if achieved_goal.shape != goal.shape:
-            raise ValueError(
-                "The achieved goal and the goal must have the same shape "
-                f"[*batch, goal_dim]; got {tuple(achieved_goal.shape)} and {tuple(goal.shape)}."
-            )
-        batch_shape = achieved_goal.shape[:-1]
-        goal_dim = achieved_goal.shape[-1]
-        achieved_goal = achieved_goal.detach().reshape(-1, goal_dim)
-        goal = goal.detach().reshape(-1, goal_dim)
-        if self.input_normalizer is not None:
-            achieved_goal = self.input_normalizer(achieved_goal)
-            goal = self.input_normalizer(goal)
+        achieved_goal, goal, batch_shape = _flat_goal_pairs(
+            self._get_input(tensordict, "achieved_goal").detach(),
+            self._get_input(tensordict, "desired_goal").detach(),
+            self.input_normalizer,
+        )
         n = achieved_goal.shape[0]
         ag_slot, goal_slot = _discriminator_input_keys(
             self.discriminator_network,

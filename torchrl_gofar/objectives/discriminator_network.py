@@ -49,6 +49,26 @@ def _discriminator_input_keys(
     return in_keys[0], in_keys[1]
 
 
+def _flat_goal_pairs(
+    achieved_goal: Tensor, goal: Tensor, normalizer: nn.Module | None
+) -> tuple[Tensor, Tensor, torch.Size]:
+    """``[*batch, goal_dim]`` pairs as ``[n, goal_dim]`` (normalised if given), and ``batch``.
+
+    The loss and the reward module read their two inputs the same way.
+    """
+    if achieved_goal.shape != goal.shape:
+        raise ValueError(
+            "The achieved goal and the goal must have the same shape "
+            f"[*batch, goal_dim]; got {tuple(achieved_goal.shape)} and {tuple(goal.shape)}."
+        )
+    batch_shape, goal_dim = achieved_goal.shape[:-1], achieved_goal.shape[-1]
+    achieved_goal = achieved_goal.reshape(-1, goal_dim)
+    goal = goal.reshape(-1, goal_dim)
+    if normalizer is not None:
+        achieved_goal, goal = normalizer(achieved_goal), normalizer(goal)
+    return achieved_goal, goal, batch_shape
+
+
 def _missing_key_error(owner: str, key: NestedKey, name: str, hint: str, td: TensorDictBase):
     present = sorted((str(k) for k in td.keys(True, True)), key=str)
     return KeyError(

@@ -20,6 +20,7 @@ from torch import Tensor, nn
 from torchrl_gofar.objectives.discriminator_network import (
     _discriminator_input_keys,
     _discriminator_logits,
+    _flat_goal_pairs,
     _missing_key_error,
 )
 
@@ -152,24 +153,15 @@ class GoalDiscriminatorReward(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Writes ``R = logit(achieved goal, goal)`` at ``reward_key``."""
-        achieved_goal = self._get_input(tensordict, self.achieved_goal_key, "achieved_goal_key")
-        goal = self._get_input(tensordict, self.desired_goal_key, "desired_goal_key")
-        if achieved_goal.shape != goal.shape:
-            raise ValueError(
-                "The achieved goal and the goal must have the same shape "
-                f"[*batch, goal_dim]; got {tuple(achieved_goal.shape)} and {tuple(goal.shape)}."
-            )
-        leading = achieved_goal.shape[:-1]
-        goal_dim = achieved_goal.shape[-1]
+        achieved_goal, goal, leading = _flat_goal_pairs(
+            self._get_input(tensordict, self.achieved_goal_key, "achieved_goal_key"),
+            self._get_input(tensordict, self.desired_goal_key, "desired_goal_key"),
+            self.input_normalizer,
+        )
         ag_slot, goal_slot = _discriminator_input_keys(
             self.discriminator, self.achieved_goal_key, self.desired_goal_key
         )
-        n = leading.numel()
-        achieved_goal = achieved_goal.reshape(n, goal_dim)
-        goal = goal.reshape(n, goal_dim)
-        if self.input_normalizer is not None:
-            achieved_goal = self.input_normalizer(achieved_goal)
-            goal = self.input_normalizer(goal)
+        n = achieved_goal.shape[0]
         inputs = TensorDict({ag_slot: achieved_goal, goal_slot: goal}, batch_size=[n])
         logits = _discriminator_logits(
             self.discriminator,
