@@ -146,6 +146,12 @@ def section(markdown: str, title: str) -> str:
     return markdown[start : end if end >= 0 else None]
 
 
+def star(best: np.ndarray, second: np.ndarray) -> str:
+    """The report's star, computed independently with SciPy's Welch test on the seed values."""
+    stats = pytest.importorskip("scipy.stats")
+    return " ⋆" if stats.ttest_ind(best, second, equal_var=False).pvalue < 0.05 else ""
+
+
 def tables(text: str) -> list[dict[str, list[str]]]:
     """Markdown tables in ``text`` as ``{first cell: [other cells]}`` (header under "Task")."""
     out, current = [], None
@@ -233,7 +239,8 @@ def test_markdown_tables_bold_missing_and_ranks(runs_root):
     assert ours["Task"] == ["GoFAR", "WGCSL", "AM"]
     am = np.array(FINAL[("FetchReach", "am")]["discounted_return"])
     gofar = np.array(FINAL[("FetchReach", "gofar")]["discounted_return"])
-    assert ours["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 2)}**"
+    # AM is best on FetchReach; starred when Welch's test puts it above the second best (GoFAR)
+    assert ours["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 2)}{star(am, gofar)}**"
     assert ours["FetchReach"][0] == cell(gofar.mean(), gofar.std(ddof=1), 3, 2)
     assert ours["FetchPush"][2] == "—"
     assert ours["FetchPush"][0].startswith("**")  # 18.0 > 14.5
@@ -244,7 +251,8 @@ def test_markdown_tables_bold_missing_and_ranks(runs_root):
     # distance: lower is better, so AM (0.006) is bold on FetchReach
     dist = tables(section(md, "Final distance"))[0]
     am = np.array(FINAL[("FetchReach", "am")]["final_distance"])
-    assert dist["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 3)}**"
+    second = np.array(FINAL[("FetchReach", "gofar")]["final_distance"])
+    assert dist["FetchReach"][2] == f"**{cell(am.mean(), am.std(ddof=1), 3, 3)}{star(am, second)}**"
     assert not dist["FetchReach"][0].startswith("**")
     assert dist["Average rank"] == ["1.50", "2.50", "**1.00**"]
 
@@ -253,6 +261,57 @@ def test_markdown_tables_bold_missing_and_ranks(runs_root):
     assert succ["FetchReach"][:2] == ["**1.00 ± 0.00 (3)**"] * 2
     assert succ["FetchReach"][2] == "0.95 ± 0.05 (3)"
     assert succ["Average rank"] == ["**1.25**", "1.75", "3.00"]
+
+
+def test_gofar_against_the_best_other_method(runs_root):
+    stats = pytest.importorskip("scipy.stats")
+    md = format_markdown(summarize(find_runs(runs_root)), paper=False)
+    welch = tables(section(md, "GoFAR against the best other method"))
+    assert len(welch) == 3  # one per metric
+    ret = welch[0]
+    # FetchReach: the best other by return is AM (30.0), above GoFAR (28.17)
+    gofar = np.array(FINAL[("FetchReach", "gofar")]["discounted_return"])
+    am = np.array(FINAL[("FetchReach", "am")]["discounted_return"])
+    p = stats.ttest_ind(gofar, am, equal_var=False).pvalue
+    assert ret["FetchReach"][:3] == ["GoFAR", "AM", f"{gofar.mean() - am.mean():+.2f}"]
+    assert ret["FetchReach"][3] == f"{p:.3g}"
+    assert ret["FetchReach"][4].startswith("not better")
+    # FetchPush: WGCSL's two finished seeds are the only rival
+    wg = np.array(FINAL[("FetchPush", "wgcsl")]["discounted_return"][:2])
+    gp = np.array(FINAL[("FetchPush", "gofar")]["discounted_return"])
+    p = stats.ttest_ind(gp, wg, equal_var=False).pvalue
+    assert ret["FetchPush"][1] == "WGCSL" and ret["FetchPush"][3] == f"{p:.3g}"
+    assert ret["FetchPush"][4] == "better, " + ("significant" if p < 0.05 else "not significant")
+
+
+def test_exported_summaries_give_the_same_report(runs_root, tmp_path):
+    from torchrl_gofar.training.run_summaries import export_run_summaries
+
+    ckpt = runs_root / "FetchReach/gofar/seed0/checkpoints"
+    ckpt.mkdir()
+    (ckpt / "last.pt").write_bytes(b"big")
+    (runs_root / "FetchReach/gofar/seed0/logs/scalars/train").mkdir(parents=True)
+    (runs_root / "FetchReach/gofar/seed0/logs/scalars/train/value_mean.csv").write_text("x\n")
+    dest = tmp_path / "committed"
+    written = export_run_summaries(runs_root, dest, logs=True)
+    assert not list(dest.rglob("*.pt"))
+    assert (dest / "FetchReach/gofar/seed0/logs/scalars/train/value_mean.csv").exists()
+    n_finished = sum(len(m["discounted_return"]) for m in FINAL.values())
+    assert len(written) == 3 * n_finished + 2 + 1  # + the unfinished run's two files, the log
+    same = [format_markdown(summarize(find_runs(r)), paper=False) for r in (runs_root, dest)]
+    assert same[0] == same[1]
+    assert export_run_summaries(runs_root, dest) == []  # unchanged: nothing rewritten
+    # the unfinished run finishes: only its new and changed files are copied
+    run = runs_root / "FetchPush/wgcsl/seed2"
+    (run / "final.json").write_text((runs_root / "FetchPush/wgcsl/seed0/final.json").read_text())
+    assert [p.name for p in export_run_summaries(runs_root, tmp_path / "f", finished_only=True)]
+    assert [p.relative_to(dest).as_posix() for p in export_run_summaries(runs_root, dest)] == [
+        "FetchPush/wgcsl/seed2/final.json"
+    ]
+    with pytest.raises(ValueError, match="inside a run directory"):
+        export_run_summaries(runs_root, run / "copy")
+    with pytest.raises(FileNotFoundError):
+        export_run_summaries(tmp_path / "missing", dest)
 
 
 def test_paper_tables(runs_root):
@@ -331,9 +390,10 @@ def test_build_report_files(runs_root, tmp_path, capsys):
         "curves_FetchReach.png",
         "results.csv",
         "results.md",
+        "summary_success_rate.png",
     ]
     assert (out / "results.md").read_text() == result.markdown
-    for name in ("curves_FetchReach.png", "curves_FetchPush.png"):
+    for name in ("curves_FetchReach.png", "curves_FetchPush.png", "summary_success_rate.png"):
         data = (out / name).read_bytes()
         assert data[:8] == PNG_MAGIC and len(data) > 1000
 
@@ -370,6 +430,34 @@ def test_dataset_mismatch_warning(tmp_path):
     md = format_markdown(summary)
     assert "**no**" in tables(section(md, "Runs"))[0]["FetchPush"][-1]
     assert "`111111111111`" in md and "`222222222222`" in md
+
+
+def test_summary_figure_bars_and_paper_markers(runs_root, tmp_path, monkeypatch):
+    from torchrl_gofar.training import report_plots
+
+    drawn = {}
+    real = report_plots._figure
+
+    def spy(panels):
+        fig, axes = real(panels)
+        drawn["ax"] = axes[0]
+        return fig, axes
+
+    monkeypatch.setattr(report_plots, "_figure", spy)
+    summary = summarize(find_runs(runs_root))
+    (path,) = report_plots.plot_summary(summary, tmp_path, metric="success_rate")
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    ax = drawn["ax"]
+    # a bar per (algorithm, task): GoFAR, WGCSL, AM x FetchReach, FetchPush (AM's Push is NaN)
+    heights = [b.get_height() for b in ax.patches]
+    assert len(heights) == 6
+    gofar_reach = np.mean(FINAL[("FetchReach", "gofar")]["success_rate"])
+    assert heights[0] == pytest.approx(gofar_reach)
+    # the paper's markers: GoFAR's FetchReach / FetchPush success in table 6
+    paper = paper_results.PAPER_TABLES["success_rate"].values
+    ys = [line.get_ydata() for line in ax.get_lines() if line.get_marker() == "D"]
+    assert list(ys[0]) == [paper["FetchReach"]["gofar"][0], paper["FetchPush"]["gofar"][0]]
+    assert report_plots.plot_summary(summary, tmp_path, metric="not_reported") == []
 
 
 def test_curves_unaligned_grids(tmp_path):

@@ -62,6 +62,7 @@ from torchrl_gofar.training.report_plots import (  # noqa: F401
     _seed_mean,
     load_train_scalars,
     plot_learning_curves,
+    plot_summary,
     plot_training_diagnostics,
 )
 from torchrl_gofar.training.report_tables import (  # noqa: F401
@@ -126,6 +127,7 @@ __all__ = [
     "load_run",
     "load_train_scalars",
     "plot_learning_curves",
+    "plot_summary",
     "plot_training_diagnostics",
     "rank_values",
     "summarize",
@@ -176,6 +178,9 @@ def build_report(
     if plots:
         files += plot_learning_curves(runs, out, metrics=metrics)
         files += plot_training_diagnostics(runs, out)
+        # the paper's headline metric when reported, else the last one asked for
+        headline = "success_rate" if "success_rate" in metrics else metrics[-1]
+        files += plot_summary(summary, out, metric=headline)
     if not quiet:
         for w in summary.warnings:
             print(f"warning: {w}", file=sys.stderr)

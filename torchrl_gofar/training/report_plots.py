@@ -2,6 +2,9 @@
 
 * ``curves_<task>.png`` (:func:`plot_learning_curves`): the metrics against
   gradient updates, mean ± std over seeds per run label;
+* ``summary_<metric>.png`` (:func:`plot_summary`): every task's final
+  metric per run label (bars, mean ± std over seeds) beside the paper's
+  value for the same algorithm (tables 4-6, black markers);
 * ``diagnostics_<task>.png`` (:func:`plot_training_diagnostics`): for
   GoFAR-family runs with CSV logs (:func:`load_train_scalars`), the
   discriminator's logits, V(s) beside its fixed point, the weight-zero
@@ -22,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.report_tables import METRIC_TITLES
+from torchrl_gofar.training.paper_results import PAPER_TABLES
+from torchrl_gofar.training.report_tables import METRIC_TITLES, Summary
 from torchrl_gofar.training.runs import (
     TASK_ORDER,
     Run,
@@ -36,6 +40,7 @@ __all__ = [
     "DIAGNOSTIC_PANELS",
     "load_train_scalars",
     "plot_learning_curves",
+    "plot_summary",
     "plot_training_diagnostics",
 ]
 
@@ -278,3 +283,53 @@ def plot_training_diagnostics(
         fig.savefig(path, dpi=100)
         paths.append(path)
     return paths
+
+
+# ---------------------------------------------------------------------------
+# summary figure
+
+
+def plot_summary(
+    summary: Summary, out_dir: str | os.PathLike, *, metric: str = "success_rate"
+) -> list[Path]:
+    """One figure, ``summary_<metric>.png``: per task a bar per run label (mean ± std over
+    seeds) and, on each bar whose algorithm is in the paper's main table, the paper's
+    value (black marker ± std). Returns the written path (none without cells)."""
+    if metric not in summary.metrics or not summary.cells:
+        return []
+    paper = PAPER_TABLES.get(metric)
+    labels, tasks = list(summary.algorithms), list(summary.tasks)
+    fig, (ax,) = _figure(1)
+    fig.set_size_inches(max(6.0, 1.2 * len(tasks) * max(1, len(labels)) / 2), 4)
+    width = 0.8 / len(labels)
+    table = summary.table(metric)
+    paper_drawn = False
+    for i, label in enumerate(labels):
+        x = np.arange(len(tasks)) + (i - (len(labels) - 1) / 2) * width
+        cells = [table.get((t, label)) for t in tasks]
+        mean = [c.mean if c else np.nan for c in cells]
+        std = [c.std if c else 0.0 for c in cells]
+        ax.bar(x, mean, width, yerr=std, color=f"C{i % 10}", label=summary.display(label))
+        algorithm = summary.algorithm(label)
+        if paper is None or algorithm not in paper.algorithms:
+            continue
+        ref = [paper.values.get(t, {}).get(algorithm, (np.nan, 0.0)) for t in tasks]
+        ax.errorbar(
+            x,
+            [r[0] for r in ref],
+            yerr=[r[1] for r in ref],
+            fmt="D",
+            color="black",
+            markersize=4,
+            capsize=2,
+            label=None if paper_drawn else "paper (tables 4-6)",
+        )
+        paper_drawn = True
+    ax.set_xticks(np.arange(len(tasks)), tasks, rotation=20)
+    ax.set_ylabel(METRIC_TITLES.get(metric, metric))
+    if metric == "success_rate":
+        ax.set_ylim(0, 1.05)
+    ax.legend(fontsize="x-small", ncols=2)
+    path = Path(out_dir) / f"summary_{_safe(metric)}.png"
+    fig.savefig(path, dpi=110)
+    return [path]

@@ -40,6 +40,7 @@ from torchrl_gofar.training.runs import (
     group_runs,
     order_labels,
 )
+from torchrl_gofar.training.significance import SIGNIFICANCE_LEVEL, welch_t_test
 
 __all__ = [
     "DECIMALS",
@@ -51,6 +52,7 @@ __all__ = [
     "average_ranks",
     "format_cell",
     "format_markdown",
+    "gofar_against_best_other",
     "rank_values",
     "summarize",
     "write_csv",
@@ -324,12 +326,13 @@ def _markdown_table(
             )
         )
         best = min(ranks.values(), default=None)
+        starred = _significant_winner(ranks, {a: cells[(task, a)] for a in present})
         row = []
         for a in algorithms:
             if (task, a) not in cells:
                 row.append(_MISSING)
                 continue
-            text = fmt(*cells[(task, a)])
+            text = fmt(*cells[(task, a)]) + (" ⋆" if a == starred else "")
             bold = best is not None and ranks.get(a) == best  # NaN cells are never best
             row.append(f"**{text}**" if bold else text)
         lines.append(f"| {task} | " + " | ".join(row) + " |")
@@ -345,6 +348,66 @@ def _markdown_table(
             row.append(f"**{avg[a]:.2f}**" if bold else f"{avg[a]:.2f}")
     lines.append("| Average rank | " + " | ".join(row) + " |")
     return lines
+
+
+def _significant_winner(
+    ranks: Mapping[str, float], cells: Mapping[str, tuple[float, float, int | None]]
+) -> str | None:
+    """The row's single best column if Welch's test puts it significantly above the second
+    best (the paper's star), else None; cells without a seed count (the paper's) never star."""
+    order = sorted(ranks, key=ranks.__getitem__)
+    if len(order) < 2 or ranks[order[0]] == ranks[order[1]]:
+        return None
+    (m1, s1, n1), (m2, s2, n2) = cells[order[0]], cells[order[1]]
+    if n1 is None or n2 is None:
+        return None
+    p = welch_t_test(m1, s1, n1, m2, s2, n2).p
+    return order[0] if p < SIGNIFICANCE_LEVEL else None
+
+
+def gofar_against_best_other(summary: Summary, metric: str) -> list[str]:
+    """Welch's test of each GoFAR label against the best non-GoFAR label of each task.
+
+    GoFAR labels are those of the ``gofar`` / ``gofar_paper`` algorithms; the
+    others exclude the GoFAR family (its ablations are not baselines).
+    """
+    higher = HIGHER_IS_BETTER[metric]
+    table = summary.table(metric)
+    ours = [a for a in summary.algorithms if summary.algorithm(a) in ("gofar", "gofar_paper")]
+    others = [a for a in summary.algorithms if not summary.algorithm(a).startswith("gofar")]
+    lines = []
+    for label in ours:
+        for task in summary.tasks:
+            rivals = [
+                a for a in others if (task, a) in table and math.isfinite(table[(task, a)].mean)
+            ]
+            if (task, label) not in table or not rivals:
+                continue
+            pick = max if higher else min
+            rival = pick(rivals, key=lambda a: table[(task, a)].mean)
+            g, o = table[(task, label)], table[(task, rival)]
+            p = welch_t_test(g.mean, g.std, g.n, o.mean, o.std, o.n).p
+            better = (g.mean > o.mean) == higher and g.mean != o.mean
+            verdict = "better" if better else "not better"
+            if math.isfinite(p):
+                verdict += ", significant" if p < SIGNIFICANCE_LEVEL else ", not significant"
+            lines.append(
+                f"| {task} | {summary.display(label)} | {summary.display(rival)} | "
+                f"{g.mean - o.mean:+.{DECIMALS[metric]}f} | "
+                f"{'—' if not math.isfinite(p) else f'{p:.3g}'} | {verdict} |"
+            )
+    if not lines:
+        return []
+    return [
+        f"Welch's t-test of GoFAR against the best other method per task ({METRIC_TITLES[metric].lower()};"
+        f" two-sided, ⋆ in the table above = best cell significantly above the second best at "
+        f"{SIGNIFICANCE_LEVEL}):",
+        "",
+        "| Task | GoFAR | best other | difference | p | verdict |",
+        "|---|---|---|---:|---:|---|",
+        *lines,
+        "",
+    ]
 
 
 def _her_note(table: PaperTable, tasks: Sequence[str], algorithms: Sequence[str]) -> str | None:
@@ -472,7 +535,8 @@ def format_markdown(
     lines += [
         f"{len(summary.runs)} runs{where} ({n_done} finished, {n_open} unfinished). "
         "Cells: mean ± sample std over seeds (number of seeds) of each run's final "
-        "evaluation; **bold** = best in the row (ties all bold); "
+        "evaluation; **bold** = best in the row (ties all bold); ⋆ = best cell significantly "
+        f"above the second best (Welch's t-test, two-sided, p < {SIGNIFICANCE_LEVEL}); "
         f"{_MISSING} = no run. Average rank: per task, 1 = best (ties share the average "
         "rank), averaged over the tasks an algorithm has.",
         "",
@@ -505,6 +569,11 @@ def format_markdown(
         if paper:
             section, her_noted = _paper_sections(summary, metric, her_noted)
             lines += section
+    tests = [
+        line for metric in summary.metrics for line in gofar_against_best_other(summary, metric)
+    ]
+    if tests:
+        lines += ["## GoFAR against the best other method", "", *tests]
     lines += _runs_section(summary)
     return "\n".join(lines) + "\n"
 
