@@ -8,7 +8,9 @@
 Every run is ``python recipes/train.py`` with ``run_dir=<root>/<task>/<algorithm>/seed<k>``
 (``--stack K``: K seeds per process, ``seeds=[...]``, one run directory each)
 and ``resume=true``, so running the same command again skips finished runs and
-continues interrupted ones from their last checkpoint. Arguments after ``--``
+continues interrupted ones from their last checkpoint (``--summaries DIR`` copies
+each finished process's small files, config, evaluations and logs, to DIR for
+committing: ``python recipes/report.py DIR`` then works from them). Arguments after ``--``
 are Hydra overrides passed to every run. ``--jobs`` processes run at once
 (default: one per CPU core, each with ``cores / jobs`` torch threads). Each
 run's output goes to ``<run_dir>/stdout.log``. Runs are ordered seed-major so
@@ -127,6 +129,15 @@ def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
     return run_dir, rc, time.perf_counter() - start
 
 
+def export_summaries(root: str, dest: str, write) -> None:
+    """Copy the small files of every run under ``root`` to ``dest`` (docs/results/runs)."""
+    from torchrl_gofar.training.run_summaries import export_run_summaries
+
+    written = export_run_summaries(root, dest, logs=True)
+    if written:
+        write(f"summaries: {len(written)} files updated under {dest}")
+
+
 RAY_ONLY = ("search", "samples", "asha", "searcher", "address", "storage")
 
 
@@ -243,6 +254,13 @@ def main(argv: list[str] | None = None) -> int:
         "or with precision=bf16, else 1",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    parser.add_argument(
+        "--summaries",
+        default=None,
+        metavar="DIR",
+        help="after every finished process, copy the runs' config.yaml, eval.csv, final.json "
+        "and logs/scalars into DIR (same layout; e.g. docs/results/runs, to commit)",
+    )
     ray = parser.add_argument_group("Ray backend (docs/distributed.md)")
     ray.add_argument("--backend", choices=["local", "ray"], default="local")
     ray.add_argument("--address", default=None, help="Ray cluster: auto, ray://HOST:10001, ...")
@@ -302,6 +320,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.stack != "auto" and not str(args.stack).isdigit():
         parser.error(f"--stack takes a number or auto, got {args.stack!r}")
     if args.backend == "ray":
+        if args.summaries:
+            parser.error("--summaries is for the local backend (Ray trials write to --storage)")
         if args.samples < 1 or args.max_failures < 0:
             parser.error("--samples must be >= 1 and --max-failures >= 0")
         return main_ray(
@@ -327,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
             bar.write(f"{run_dir}: {status} in {seconds:.0f} s")
             if rc != 0:
                 failed.append(run_dir)
+            if args.summaries:
+                export_summaries(args.root, args.summaries, bar.write)
     if failed:
         print("failed runs (see their stdout.log):\n  " + "\n  ".join(map(str, failed)))
         return 1

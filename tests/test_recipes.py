@@ -147,7 +147,9 @@ def test_sweep_stacks_seeds_in_one_process(cache, tmp_path):
     root = tmp_path / "stacked"
     overrides = [o for o in tiny_overrides(cache, root) if not o.startswith("run_dir")]
     args = [str(RECIPES / "sweep.py"), "--algorithms", "gofar", "--seeds", "0", "1"]
-    args += ["--root", str(root), "--jobs", "1", "--stack", "2", "--", *overrides]
+    summaries = tmp_path / "committed"
+    args += ["--root", str(root), "--jobs", "1", "--stack", "2", "--summaries", str(summaries)]
+    args += ["--", *overrides]
     dry = _run([*args[: -len(overrides) - 1], "--dry-run", "--", *overrides])
     assert dry.returncode == 0 and dry.stdout.count("seeds=[0,1]") == 1, dry.stdout
     done = _run(args)
@@ -159,6 +161,15 @@ def test_sweep_stacks_seeds_in_one_process(cache, tmp_path):
     ]
     assert [f["seed"] for f in finals] == [0, 1]
     assert all(f["stacked_members"] == 2 for f in finals)
+    # --summaries: both members' small files, no checkpoints, in the runs' layout
+    copied = sorted(p.relative_to(summaries).as_posix() for p in summaries.rglob("*.*"))
+    for s in (0, 1):
+        for name in ("config.yaml", "eval.csv", "final.json"):
+            assert f"FetchReach/gofar/seed{s}/{name}" in copied
+    assert not [c for c in copied if "checkpoint" in c or c.endswith(".pt")]
+    assert (summaries / "FetchReach/gofar/seed1/final.json").read_bytes() == (
+        root / "FetchReach/gofar/seed1/final.json"
+    ).read_bytes()
     again = _run(args)
     assert again.returncode == 0 and "1 runs, 1 already finished" in again.stdout
 
