@@ -90,7 +90,7 @@ def test_bad_requests(tmp_path):
     with pytest.raises(ValueError, match="exactly one"):
         collect("FetchReach", num_episodes=1, num_transitions=50, progress=False)
     with pytest.raises(ValueError, match="No scripted expert"):
-        collect("FetchSlide", "expert", num_episodes=1, num_workers=0, progress=False)
+        collect("PointMass", "expert", num_episodes=1, num_workers=0, progress=False)
     (tmp_path / "exists").mkdir()
     with pytest.raises(FileExistsError):
         collect("FetchReach", num_episodes=1, path=tmp_path / "exists", progress=False)

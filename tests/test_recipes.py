@@ -190,7 +190,7 @@ def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
     assert EpisodicDataset.load(out).checksum == lib.checksum
     with pytest.raises(ValueError, match="no scripted expert"):
         collect_composition(
-            "FetchSlide", {"expert": 0.1, "random": 0.9}, num_episodes=2, path=tmp_path / "s"
+            "PointMass", {"expert": 0.1, "random": 0.9}, num_episodes=2, path=tmp_path / "s"
         )
 
 

@@ -30,6 +30,8 @@ _EXPORTS = {
     "FetchPickAndPlaceExpert": "experts",
     "FetchPushExpert": "experts",
     "FetchReachExpert": "experts",
+    "FetchSlideExpert": "expert_fetchslide",
+    "HandReachExpert": "expert_handreach",
     "RandomPolicy": "experts",
     "scripted_expert": "experts",
     "RestrictedUnpickler": "importers",
@@ -54,7 +56,9 @@ __all__ = [
     "FetchPickAndPlaceExpert",
     "FetchPushExpert",
     "FetchReachExpert",
+    "FetchSlideExpert",
     "GoalSpaceView",
+    "HandReachExpert",
     "HindsightRelabel",
     "RandomPolicy",
     "RestrictedUnpickler",
@@ -100,6 +104,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         check_finite,
         mix_datasets,
     )
+    from torchrl_gofar.data.expert_fetchslide import FetchSlideExpert
+    from torchrl_gofar.data.expert_handreach import HandReachExpert
     from torchrl_gofar.data.experts import (
         EXPERT_TASKS,
         SCRIPTED_EXPERTS,

@@ -14,7 +14,9 @@ gripper_vel 23:25`` (FetchReach: ``grip_pos 0:3, gripper_state 3:5,
 grip_velp 5:8, gripper_vel 8:10``).
 
 Success rates over 200+ seeds are measured by ``benchmarks/expert_success.py``
-and listed in ``docs/data.md``.
+and listed in ``docs/data.md``. FetchSlide's and HandReach's experts live in
+:mod:`~torchrl_gofar.data.expert_fetchslide` and :mod:`~torchrl_gofar.data.expert_handreach`
+(they need a calibration table and a private MuJoCo model).
 """
 
 from __future__ import annotations
@@ -209,15 +211,25 @@ class ActionFunctionPolicy(_Expert):
         return f"ActionFunctionPolicy({getattr(self.fn, '__name__', self.fn)})"
 
 
-#: every task with a scripted expert (the Fetch ones above, the D'ClawTurn
-#: re-creation's and dm-control reacher's, defined next to their envs)
-EXPERT_TASKS = (*SCRIPTED_EXPERTS, "DClawTurn", "DMCReacher")
+#: every task with a scripted expert: the Fetch ones above; FetchSlide's calibrated
+#: strike and HandReach's inverse kinematics, in their own modules (expert_fetchslide,
+#: expert_handreach, which build on this one); the D'ClawTurn re-creation's and
+#: dm-control reacher's, defined next to their envs
+EXPERT_TASKS = (*SCRIPTED_EXPERTS, "FetchSlide", "HandReach", "DClawTurn", "DMCReacher")
 
 
 def scripted_expert(task: str):
     """The scripted expert policy of ``task`` (see :data:`EXPERT_TASKS`)."""
     if task in SCRIPTED_EXPERTS:
         return SCRIPTED_EXPERTS[task]()
+    if task == "FetchSlide":
+        from torchrl_gofar.data.expert_fetchslide import FetchSlideExpert
+
+        return FetchSlideExpert()
+    if task == "HandReach":
+        from torchrl_gofar.data.expert_handreach import HandReachExpert
+
+        return HandReachExpert()
     if task == "DClawTurn":
         from torchrl_gofar.envs.dclaw import DClawScriptedPolicy
 
