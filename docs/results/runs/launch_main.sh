@@ -1,0 +1,39 @@
+#!/bin/bash
+# Issue 12: the paper's main comparison (tables 4-6) and ablations (table 7) at the public
+# code's budget: 40k updates, batch 512, 3 seeds, every method with the paper's best HER
+# rate per task (the configs' relabel_ratio: null), the same cosine learning-rate decay for
+# every method (the issue-10 result), evaluation every 2,000 updates on 20 episodes and
+# 100 final episodes. Resumable: run it again and finished runs are skipped. Every finished
+# process's small files land in docs/results/runs/ (commit them); then
+#     python recipes/report.py docs/results/runs --out docs/results/main
+#
+#   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
+#   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
+#   STAGE=baselines WGCSL, GCSL, AM, DDPG, fp32, one seed per process
+#   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
+# JOBS=N processes at once (default: the cores).
+set -euo pipefail
+cd "$(dirname "$0")/../../.." && . .venv/bin/activate
+JOBS=${JOBS:-$(nproc)}
+TASKS="FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"
+data="--dataset FetchReach=datasets/FetchReach-random-1M --dataset DClawTurn=datasets/DClawTurn-random-1M"
+for t in FetchPush FetchPickAndPlace FetchSlide HandReach; do data="$data --dataset $t=datasets/$t-mix-1M"; done
+budget="updates=40000 eval.every=2000 eval.episodes=20 eval.final_episodes=100 checkpoint.every=2000 lr_schedule=cosine"
+sweep="python -u recipes/sweep.py --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
+case "${STAGE:-gofar}" in
+  datasets)
+    for t in FetchReach DClawTurn; do
+      [ -e datasets/$t-random-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --workers 1 --out datasets/$t-random-1M
+    done
+    for t in FetchPush FetchPickAndPlace FetchSlide HandReach; do
+      [ -e datasets/$t-mix-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --mixture expert=0.1 random=0.9 --workers 1 --out datasets/$t-mix-1M
+    done ;;
+  gofar)
+    $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
+  baselines)
+    $sweep --algorithms wgcsl gcsl am ddpg --tasks $TASKS $data --stack 1 -- $budget ;;
+  ablations)
+    $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks FetchPush FetchPickAndPlace FetchSlide \
+      $data --stack 3 -- $budget precision=bf16 compile=true ;;
+  *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
+esac
