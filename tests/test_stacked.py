@@ -59,7 +59,10 @@ def test_stacked_members_equal_separate_runs(cache, tmp_path, algorithm, options
     assert all(f["stacked_members"] == 2 for f in stacked)
     for s in (0, 1):
         sep, stk = tmp_path / "sep" / f"seed{s}", tmp_path / "stk" / f"seed{s}"
-        assert _gap(_weights(sep), _weights(stk)) < 1e-4
+        # float32 rounding only: batched matmuls sum in another order than single ones, and
+        # 25 Adam steps amplify it (max relative gap < 1e-4 on the Intel AMX machine, 1.4e-4
+        # with the cycle schedule on an AMD EPYC one); a wrong stream or shared batch gives > 1e-2
+        assert _gap(_weights(sep), _weights(stk)) < 1e-3
         # the same evaluations at the same updates (a 2-episode eval of near-equal weights)
         rows = [
             (stk / "eval.csv").read_text().splitlines(),
