@@ -372,6 +372,7 @@ def gofar_against_best_other(summary: Summary, metric: str) -> list[str]:
     others exclude the GoFAR family (its ablations are not baselines).
     """
     higher = HIGHER_IS_BETTER[metric]
+    pick = max if higher else min
     table = summary.table(metric)
     ours = [a for a in summary.algorithms if summary.algorithm(a) in ("gofar", "gofar_paper")]
     others = [a for a in summary.algorithms if not summary.algorithm(a).startswith("gofar")]
@@ -383,7 +384,6 @@ def gofar_against_best_other(summary: Summary, metric: str) -> list[str]:
             ]
             if (task, label) not in table or not rivals:
                 continue
-            pick = max if higher else min
             rival = pick(rivals, key=lambda a: table[(task, a)].mean)
             g, o = table[(task, label)], table[(task, rival)]
             p = welch_t_test(g.mean, g.std, g.n, o.mean, o.std, o.n).p

@@ -30,6 +30,7 @@ import os
 from pathlib import Path
 
 from torchrl_gofar._atomic import atomic_path
+from torchrl_gofar.training.runs import _hidden
 
 __all__ = ["SUMMARY_FILES", "export_run_summaries"]
 
@@ -38,11 +39,10 @@ SUMMARY_FILES = ("config.yaml", "eval.csv", "final.json")
 
 
 def _run_dirs(root: Path) -> list[Path]:
-    # a run directory has a config.yaml; Hydra's hidden copies (.hydra/) are not runs
+    # a run directory has a config.yaml; Hydra's hidden copies (.hydra/) are not runs,
+    # by the same rule as find_runs
     return sorted(
-        c.parent
-        for c in root.rglob("config.yaml")
-        if not any(part.startswith(".") for part in c.parent.relative_to(root).parts)
+        c.parent for c in root.rglob("config.yaml") if not _hidden(c.parent.relative_to(root))
     )
 
 
