@@ -19,6 +19,7 @@ import torch
 
 from torchrl_gofar.training import ConfigError, Trainer
 from torchrl_gofar.training.fast import FastGoFARStep, PackedSampler, _Chain
+from torchrl_gofar.training.fast_actor_critic import FastDDPGStep, FastGCSLStep, FastWGCSLStep
 
 UPDATES = 25
 
@@ -64,6 +65,10 @@ CASES = [
     ("gofar_binary", {}),  # task reward, no discriminator
     ("gofar_her", {}),  # relabelled goals
     ("gofar_kl", {}),  # normalised KL dual, clipped weights
+    ("wgcsl", {}),  # critic + actor and both targets, "policy" advantage, offset weights
+    ("wgcsl", {"advantage": "data"}),
+    ("ddpg", {}),  # clamped TD target, actor through the frozen critic, action penalty
+    ("gcsl", {}),  # the actor alone
 ]
 
 
@@ -72,7 +77,10 @@ def test_fast_path_equals_tensordict_losses(cache, tmp_path, algorithm, options)
     torch.set_num_threads(1)
     slow = Trainer(_config(cache, tmp_path / "a", algorithm, False, **options), log=print)
     fast = Trainer(_config(cache, tmp_path / "b", algorithm, True, **options), log=print)
-    assert not slow.fast and isinstance(fast.stepper, FastGoFARStep)
+    expected = {"wgcsl": FastWGCSLStep, "ddpg": FastDDPGStep, "gcsl": FastGCSLStep}.get(
+        algorithm, FastGoFARStep
+    )
+    assert not slow.fast and isinstance(fast.stepper, expected)
     assert _relative_gap(slow.algorithm.state_dict(), fast.algorithm.state_dict())[0] == 0.0
     h_slow, h_fast = _train(slow, UPDATES), _train(fast, UPDATES)
     for k, (a, b) in enumerate(zip(h_slow, h_fast, strict=True)):
@@ -105,9 +113,12 @@ def test_packed_sampler_draws_the_replay_buffers_batches(cache, tmp_path):
         (b.reward, td["next", "reward"]),
         (b.not_terminated, (~td["next", "terminated"]).float()),
         (b.initial_observation, td["initial", "observation"]),
+        (b.goal_offset, td["goal_offset"]),
     ]
     for got, want in pairs:
-        torch.testing.assert_close(got, want.float(), rtol=0, atol=0)
+        torch.testing.assert_close(
+            got, want if got.dtype == torch.int64 else want.float(), rtol=0, atol=0
+        )
     # and the RNG advanced by the same amount
     assert (
         torch.rand(()) == (torch.manual_seed(7), trainer.replay_buffer.sample(), torch.rand(()))[2]
@@ -141,10 +152,10 @@ def test_hand_written_input_gradient_matches_double_backward(activation):
 
 def test_fast_path_choice_and_fallback(cache, tmp_path):
     messages = []
-    trainer = Trainer(_config(cache, tmp_path / "a", "wgcsl", "auto"), log=messages.append)
+    trainer = Trainer(_config(cache, tmp_path / "a", "am", "auto"), log=messages.append)
     assert not trainer.fast and any("fast path not available" in m for m in messages)
     with pytest.raises(ConfigError, match="no fast path"):
-        Trainer(_config(cache, tmp_path / "b", "wgcsl", True), log=print)
+        Trainer(_config(cache, tmp_path / "b", "am", True), log=print)
     with pytest.raises(ConfigError, match="fast_path"):
         Trainer(_config(cache, tmp_path / "c", "gofar", "yes"), log=print)
     with pytest.raises(ConfigError, match="precision"):
@@ -171,9 +182,10 @@ def test_bf16_trains_with_float32_weights(cache, tmp_path, fast_path):
     assert 0 < gap < 0.1
 
 
-def test_compiled_fast_step_equals_eager_fast_step(cache, tmp_path):
+@pytest.mark.parametrize("algorithm", ["gofar", "wgcsl", "ddpg"])
+def test_compiled_fast_step_equals_eager_fast_step(cache, tmp_path, algorithm):
     torch.set_num_threads(1)
-    cfg = _config(cache, tmp_path / "a", "gofar", True)
+    cfg = _config(cache, tmp_path / "a", algorithm, True)
     eager = Trainer(cfg, log=print)
     compiled = Trainer({**cfg, "run_dir": str(tmp_path / "b"), "compile": True}, log=print)
     h_e, h_c = _train(eager, 4), _train(compiled, 4)

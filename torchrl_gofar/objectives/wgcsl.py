@@ -40,9 +40,31 @@ from torchrl_gofar.objectives.gcsl import (
     _resolve_actor_loss,
 )
 
-__all__ = ["WGCSLLoss"]
+__all__ = ["WGCSLLoss", "wgcsl_weights"]
 
 _ADVANTAGES = ("policy", "data")
+
+
+def wgcsl_weights(
+    advantage: Tensor,
+    goal_offset: Tensor | None,
+    gamma: Tensor | float,
+    max_weight: float | None,
+) -> Tensor:
+    """``gamma^offset * min(exp(A), max_weight)``; offset weight 1 where ``offset < 0``.
+
+    Plain tensors (``goal_offset``: int, the shape of ``advantage``, or ``None``
+    for no offset weight); :meth:`WGCSLLoss.weights` and the trainer's fast path
+    both call it.
+    """
+    weight = advantage.exp()
+    if max_weight is not None:
+        weight = weight.clamp(0.0, max_weight)
+    if goal_offset is not None:
+        offset = goal_offset.reshape(advantage.shape).clamp_min(0).to(weight.dtype)
+        gamma = torch.as_tensor(gamma, device=weight.device)
+        weight = weight * gamma.to(weight.dtype).pow(offset)
+    return weight
 
 
 class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
@@ -271,14 +293,8 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
     @torch.no_grad()
     def weights(self, tensordict: TensorDictBase, advantage: Tensor) -> Tensor:
         """``gamma^offset * min(exp(A), max_weight)`` (offset weight 1 where offset < 0)."""
-        weight = advantage.exp()
-        if self.max_weight is not None:
-            weight = weight.clamp(0.0, self.max_weight)
-        if self.use_offset_weight:
-            offset = tensordict.get(self.tensor_keys.goal_offset).reshape(advantage.shape)
-            offset = offset.clamp_min(0).to(weight.dtype)
-            weight = weight * self._gamma().to(weight.dtype).pow(offset)
-        return weight
+        offset = tensordict.get(self.tensor_keys.goal_offset) if self.use_offset_weight else None
+        return wgcsl_weights(advantage, offset, self._gamma(), self.max_weight)
 
     def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> Tensor:
         """Weighted regression of the actor onto the data action."""

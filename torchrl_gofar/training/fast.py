@@ -349,11 +349,25 @@ class FastGoFARStep(StackedMembers):
 # --------------------------------------------------------------------------- factory
 
 
-def _check_method(algorithm) -> None:
-    from torchrl_gofar.objectives import GoFARLoss
+def _step_class(algorithm) -> type:
+    """The fast step of ``algorithm``'s method; :class:`Unsupported` when there is none."""
+    from torchrl_gofar.objectives import GCSLLoss, GoFARLoss, WGCSLLoss
+    from torchrl_gofar.objectives.ddpg_her import HERDDPGLoss
+    from torchrl_gofar.training.fast_actor_critic import (  # imports this module
+        FastDDPGStep,
+        FastGCSLStep,
+        FastWGCSLStep,
+    )
 
-    if not isinstance(algorithm.loss, GoFARLoss):
-        raise Unsupported(f"no fast path for {algorithm.name} ({type(algorithm.loss).__name__})")
+    if isinstance(algorithm.loss, GoFARLoss):
+        return FastGoFARStep
+    if isinstance(algorithm.loss, WGCSLLoss):
+        return FastWGCSLStep
+    if isinstance(algorithm.loss, HERDDPGLoss):
+        return FastDDPGStep
+    if isinstance(algorithm.loss, GCSLLoss):
+        return FastGCSLStep
+    raise Unsupported(f"no fast path for {algorithm.name} ({type(algorithm.loss).__name__})")
 
 
 def make_fast_step(
@@ -365,19 +379,20 @@ def make_fast_step(
     device: torch.device | str = "cpu",
     precision: str = "fp32",
     compile: bool = False,
-) -> tuple[FastGoFARStep | None, str]:
+) -> tuple[StackedMembers | None, str]:
     """``(step, reason)``: the fast update of ``algorithm``, or ``(None, why not)``.
 
     Covered: the GoFAR family (``gofar``, ``gofar_her``, ``gofar_binary``,
-    ``gofar_kl``, ``gofar_paper``; any f-divergence) built by
+    ``gofar_kl``, ``gofar_paper``; any f-divergence), ``wgcsl``, ``ddpg`` and ``gcsl``
+    (:mod:`~torchrl_gofar.training.fast_actor_critic`) built by
     :func:`~torchrl_gofar.training.build_algorithm`.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
     try:
-        _check_method(algorithm)
+        cls = _step_class(algorithm)
         sampler = PackedSampler(dataset, relabel, batch_size, device)
-        return FastGoFARStep([algorithm], [sampler], precision=precision, compile=compile), ""
+        return cls([algorithm], [sampler], precision=precision, compile=compile), ""
     except Unsupported as why:
         return None, str(why)
 
@@ -392,7 +407,7 @@ def make_stacked_step(
     device: torch.device | str = "cpu",
     precision: str = "fp32",
     compile: bool = False,
-) -> tuple[FastGoFARStep | None, str]:
+) -> tuple[StackedMembers | None, str]:
     """K members (same method and config, different seeds) trained as one stacked step.
 
     Member ``k`` samples and draws its gradient-penalty interpolates from
@@ -402,9 +417,11 @@ def make_stacked_step(
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
     try:
+        cls = _step_class(algorithms[0])
         samplers: list[PackedSampler] = []
         for algorithm, relabel, generator in zip(algorithms, relabels, generators, strict=True):
-            _check_method(algorithm)
+            if _step_class(algorithm) is not cls:
+                raise Unsupported("stacked members must be one method")
             relabel.generator = generator
             if samplers:
                 samplers.append(samplers[0].share(relabel, generator))
@@ -412,7 +429,7 @@ def make_stacked_step(
                 samplers.append(
                     PackedSampler(dataset, relabel, batch_size, device, generator=generator)
                 )
-        step = FastGoFARStep(
+        step = cls(
             algorithms, samplers, precision=precision, compile=compile, generators=generators
         )
         return step, ""

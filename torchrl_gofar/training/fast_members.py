@@ -28,11 +28,18 @@ __all__ = ["StackedMembers"]
 class StackedMembers:
     """Mixin of :class:`~torchrl_gofar.training.fast.FastGoFARStep`: the stacked-members machinery.
 
-    Reads the step's ``algorithm``, ``algorithms``, ``members`` (``None`` for
-    one run), ``actor``, ``value``, ``target_value`` and ``disc``; for K
-    members :meth:`_stack` replaces their chains' weights and the step's
-    ``optimizer`` / ``discriminator_optimizer`` with stacked ones.
+    Reads the step's ``algorithm``, ``algorithms`` and ``members`` (``None``
+    for one run). A step names its networks in :meth:`_member_chains` (one
+    member's ``name -> layers``; ``target_<name>`` entries are the target
+    copies of ``<name>``), lists the main optimiser's networks, in its
+    parameter-group order, in :attr:`_main_networks`, and takes the stacked
+    weights in :meth:`_install_stacked`. A ``"disc"`` network gets the
+    discriminator optimiser. For K members :meth:`_stack` replaces the
+    step's ``optimizer`` / ``discriminator_optimizer`` with stacked ones.
     """
+
+    #: the networks of the main optimiser, in the order of its parameter groups
+    _main_networks: tuple[str, ...] = ("actor", "value")
 
     def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
         loss = algorithm.loss
@@ -68,7 +75,7 @@ class StackedMembers:
         stacked: dict[str, list[tuple]] = {}
         for name in per_member[0]:
             # online weights are the stacked optimiser's leaves; targets are plain tensors
-            make = nn.Parameter if name != "target_value" else (lambda t: t)
+            make = (lambda t: t) if name.startswith("target_") else nn.Parameter
             layers = []
             for i, (_, b) in enumerate(per_member[0][name]):
                 ws = make(torch.stack([m[name][i][0].detach() for m in per_member]).clone())
@@ -78,29 +85,33 @@ class StackedMembers:
                 layers.append((ws, bs))
             stacked[name] = layers
         self._stacked = stacked
+        self._install_stacked(stacked)
+
+        def params(name):
+            return [t for pair in stacked[name] for t in pair if t is not None]
+
+        # the members' own groups, in their order (e.g. actor at lr_actor, critic at lr_critic)
+        lrs = [g["lr"] for g in first.optimizer.param_groups]
+        groups = [
+            {"params": params(name), "lr": lr}
+            for name, lr in zip(self._main_networks, lrs, strict=True)
+        ]
+        self.optimizer = torch.optim.Adam(groups, fused=True)
+        if "disc" in stacked:
+            lr = first.discriminator_optimizer.param_groups[0]["lr"]
+            self.discriminator_optimizer = torch.optim.Adam(
+                [{"params": params("disc"), "lr": lr}], fused=True
+            )
+        self._load_optimizer_states()
+
+    def _install_stacked(self, stacked: dict[str, list[tuple]]) -> None:
+        """Point the step's chains at the stacked weights (GoFAR's networks)."""
         self.actor.chain = self.actor.chain.with_weights(stacked["actor"])
         self.value.chain = self.value.chain.with_weights(stacked["value"])
         if "target_value" in stacked:
             self.target_value = self.target_value.with_weights(stacked["target_value"])
         if self.disc is not None:
             self.disc = self.disc.with_weights(stacked["disc"])
-
-        def params(name):
-            return [t for pair in stacked[name] for t in pair if t is not None]
-
-        # the members' own groups: actor at lr_actor, value at lr_critic (same order)
-        lrs = [g["lr"] for g in first.optimizer.param_groups]
-        groups = [
-            {"params": params("actor"), "lr": lrs[0]},
-            {"params": params("value"), "lr": lrs[1]},
-        ]
-        self.optimizer = torch.optim.Adam(groups, fused=True)
-        if self.disc is not None:
-            lr = first.discriminator_optimizer.param_groups[0]["lr"]
-            self.discriminator_optimizer = torch.optim.Adam(
-                [{"params": params("disc"), "lr": lr}], fused=True
-            )
-        self._load_optimizer_states()
 
     def _pairs(self, name: str, member: int):
         """(stacked tensor, the member's own tensor) for every tensor of network ``name``."""
@@ -112,8 +123,8 @@ class StackedMembers:
                 yield bs, b
 
     def _optimizer_pairs(self):
-        yield self.optimizer, lambda a: a.optimizer, ("actor", "value")
-        if self.disc is not None:
+        yield self.optimizer, lambda a: a.optimizer, self._main_networks
+        if getattr(self, "disc", None) is not None:
             yield self.discriminator_optimizer, lambda a: a.discriminator_optimizer, ("disc",)
 
     def _load_optimizer_states(self) -> None:
@@ -163,9 +174,11 @@ class StackedMembers:
             return
         weight = 1 - self.algorithm.target_updater.eps  # SoftUpdate's lerp weight (tau)
         with torch.no_grad():
-            for (wt, bt), (w, b) in zip(
-                self._stacked["target_value"], self._stacked["value"], strict=True
-            ):
-                wt.lerp_(w, weight)
-                if bt is not None:
-                    bt.lerp_(b, weight)
+            for name, target in self._stacked.items():
+                if not name.startswith("target_"):
+                    continue
+                online = self._stacked[name.removeprefix("target_")]
+                for (wt, bt), (w, b) in zip(target, online, strict=True):
+                    wt.lerp_(w, weight)
+                    if bt is not None:
+                        bt.lerp_(b, weight)

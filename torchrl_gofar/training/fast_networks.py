@@ -118,23 +118,25 @@ class _GoalNet:
     def __init__(self, net: nn.Module) -> None:
         if not isinstance(net, GoalConditionedMLP):
             raise Unsupported(f"network {type(net).__name__} is not a GoalConditionedMLP")
-        if net.extra_scale != 1.0:
-            raise Unsupported("extra inputs are not used by the covered methods")
         self.net = net
         self.chain = _Chain.from_module(net.mlp)
         self.obs_norm = _normalizer(net.obs_normalizer)
         self.goal_norm = _normalizer(net.goal_normalizer)
 
-    def inputs(self, observation: Tensor, goal: Tensor) -> Tensor:
-        return torch.cat([self.obs_norm(observation), self.goal_norm(goal)], -1)
+    def inputs(self, observation: Tensor, goal: Tensor, *extra: Tensor) -> Tensor:
+        if self.net.extra_scale != 1.0:  # e.g. a critic's action / max_action, as the module
+            extra = tuple(e / self.net.extra_scale for e in extra)
+        return torch.cat([self.obs_norm(observation), self.goal_norm(goal), *extra], -1)
 
     def output(self, out: Tensor) -> Tensor:
         if self.net.tanh_output:
             out = self.net.out_scale * torch.tanh(out)
         return out
 
-    def __call__(self, observation: Tensor, goal: Tensor, chain: _Chain | None = None) -> Tensor:
-        return self.output((chain or self.chain)(self.inputs(observation, goal)))
+    def __call__(
+        self, observation: Tensor, goal: Tensor, *extra: Tensor, chain: _Chain | None = None
+    ) -> Tensor:
+        return self.output((chain or self.chain)(self.inputs(observation, goal, *extra)))
 
 
 def _target_tensors(chain: _Chain, module: nn.Module, target_params) -> list[tuple]:

@@ -31,6 +31,7 @@ class FastBatch(NamedTuple):
     not_terminated: Tensor
     initial_observation: Tensor
     reward: Tensor  # the task reward of (next achieved goal, goal)
+    goal_offset: Tensor  # int64 [B]: steps to the state that achieved the goal (-1: kept)
 
 
 class PackedSampler:
@@ -104,7 +105,7 @@ class PackedSampler:
         part = {name: rows[:, s] for name, s in self._slices.items()}
         episode, step = self.episode[index], self.step[index]
         relabel = self.relabel
-        row, source, _ = relabel.draw(episode, step)
+        row, source, offset = relabel.draw(episode, step)
         keep = (source == 0).unsqueeze(-1)  # "current": the stored goal is kept
         new_goal = relabel.next_achieved_goal[row].to(torch.float32)
         goal = torch.where(keep, part["goal"], new_goal)
@@ -123,4 +124,5 @@ class PackedSampler:
             not_terminated=not_terminated,
             initial_observation=relabel.initial_observation[episode].to(torch.float32),
             reward=reward,
+            goal_offset=offset,
         )
