@@ -198,3 +198,28 @@ def test_collection_workers_die_with_a_killed_parent(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+@pytest.mark.parametrize(("task", "policy"), [("FetchReach", "random"), ("FetchPush", "expert")])
+def test_direct_gym_episodes_equal_torchrl_rollouts(tmp_path, task, policy):
+    """The bare-simulator episode loop records exactly what ``env.rollout`` records."""
+    from torchrl_gofar.data.collect import _collect_shard, _direct_gym, make_policy
+    from torchrl_gofar.envs import make_env
+
+    # the direct loop is the one taken for this task and policy (else the test compares
+    # the TorchRL path with itself)
+    env = make_env(task, seed=0)
+    assert _direct_gym(env, make_policy(policy, task, 0)) is not None
+    env.close()
+    for direct in (False, True):
+        _collect_shard(task, policy, 5, 2, 3, str(tmp_path / f"{direct}.pt"), direct=direct)
+    slow = torch.load(tmp_path / "False.pt", weights_only=True)
+    fast = torch.load(tmp_path / "True.pt", weights_only=True)
+    assert len(slow) == len(fast) == 3
+    for a, b in zip(slow, fast, strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
+            assert torch.equal(a[key], b[key]), key
+    # the episodes differ from one another (the seeds advanced): not a constant record
+    assert not torch.equal(slow[0]["obs"], slow[1]["obs"])

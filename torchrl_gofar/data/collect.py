@@ -23,8 +23,10 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torch import Tensor
 
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetCorruptedError, DatasetError, EpisodicDataset
@@ -58,8 +60,94 @@ def _shard_seed(seed: int, shard: int) -> int:
     return seed * 100003 + shard
 
 
-def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episodes: int, out: str):
-    """Worker: roll out ``episodes`` episodes and save them to ``out`` atomically."""
+def _torchrl_episode(env, actor, steps: int) -> dict[str, Tensor]:
+    """One episode through TorchRL's ``env.rollout`` (any env, any TensorDict policy)."""
+    td = env.rollout(steps, actor, break_when_any_done=True)
+    nxt = td.get("next")
+    return {
+        "obs": torch.cat([td["observation"], nxt["observation"][-1:]]),
+        "ag": torch.cat([td["achieved_goal"], nxt["achieved_goal"][-1:]]),
+        "g": td["desired_goal"],
+        "actions": td["action"],
+        "reward": nxt["reward"].reshape(-1),
+        "is_success": nxt["is_success"].reshape(-1),
+        "terminated": nxt["terminated"].reshape(-1),
+    }
+
+
+def _direct_gym(env, actor):
+    """The bare gymnasium env under ``env`` when an episode may bypass TorchRL, else ``None``.
+
+    TorchRL's per-step TensorDict work costs about as much as the simulator
+    (measured on FetchSlide under load: 4.9 ms per step through ``env.rollout``,
+    2.7 ms for the bare env). For a plain ``GymWrapper`` (no TorchRL
+    transforms) of a Dict-observation goal env and a scripted or random policy
+    (plain-tensor :meth:`~torchrl_gofar.data.experts._Expert.action`),
+    :func:`_gym_episode` makes the same calls on the simulator with the same
+    values, so a shard is bit for bit what ``env.rollout`` records
+    (``tests/test_collect.py``).
+    """
+    from torchrl.envs import GymWrapper
+
+    from torchrl_gofar.data.experts import _Expert
+
+    if type(env) is not GymWrapper or not isinstance(actor, _Expert):
+        return None
+    gym_env = env._env
+    keys = getattr(gym_env.observation_space, "spaces", {})
+    if not {"observation", "achieved_goal", "desired_goal"} <= set(keys):
+        return None
+    return gym_env
+
+
+def _gym_episode(gym_env, actor, steps: int) -> dict[str, Tensor]:
+    """One episode on the bare gymnasium env: what :func:`_torchrl_episode` records, faster.
+
+    As ``env.rollout(steps, actor, break_when_any_done=True)``: an unseeded
+    reset, the policy on the float32 observation and goal, the float32 action
+    as numpy, the reward as float32, ``info["is_success"]`` as the success flag,
+    and a stop after the step that terminates or truncates.
+    """
+    obs, _ = gym_env.reset()
+    observations, goals_achieved, goals = [obs["observation"]], [obs["achieved_goal"]], []
+    actions, rewards, successes, terminals = [], [], [], []
+    for _ in range(steps):
+        goals.append(obs["desired_goal"])
+        action = actor.action(torch.from_numpy(obs["observation"]), torch.from_numpy(goals[-1]))
+        actions.append(action)
+        obs, reward, terminated, truncated, info = gym_env.step(action.numpy())
+        observations.append(obs["observation"])
+        goals_achieved.append(obs["achieved_goal"])
+        rewards.append(reward)
+        successes.append(bool(info.get("is_success", False)) if isinstance(info, dict) else False)
+        terminals.append(bool(terminated))
+        if terminated or truncated:
+            break
+    return {
+        "obs": torch.from_numpy(np.stack(observations)),
+        "ag": torch.from_numpy(np.stack(goals_achieved)),
+        "g": torch.from_numpy(np.stack(goals)),
+        "actions": torch.stack(actions),
+        "reward": torch.tensor(rewards, dtype=torch.float32),
+        "is_success": torch.tensor(successes, dtype=torch.bool),
+        "terminated": torch.tensor(terminals, dtype=torch.bool),
+    }
+
+
+def _collect_shard(
+    task: str,
+    policy: PolicySpec,
+    seed: int,
+    shard: int,
+    episodes: int,
+    out: str,
+    direct: bool = True,
+):
+    """Worker: roll out ``episodes`` episodes and save them to ``out`` atomically.
+
+    ``direct=False`` keeps every episode on TorchRL's ``env.rollout`` (the
+    reference :func:`_gym_episode` is tested against).
+    """
     from torchrl_gofar.envs import get_task, make_env
 
     torch.set_num_threads(1)
@@ -68,22 +156,14 @@ def _collect_shard(task: str, policy: PolicySpec, seed: int, shard: int, episode
     env = make_env(task, seed=shard_seed)
     actor = make_policy(policy, task, shard_seed)
     steps = get_task(task).max_steps
+    gym_env = _direct_gym(env, actor) if direct else None
     records = []
     with torch.no_grad():
         for _ in range(episodes):
-            td = env.rollout(steps, actor, break_when_any_done=True)
-            nxt = td.get("next")
-            records.append(
-                {
-                    "obs": torch.cat([td["observation"], nxt["observation"][-1:]]),
-                    "ag": torch.cat([td["achieved_goal"], nxt["achieved_goal"][-1:]]),
-                    "g": td["desired_goal"],
-                    "actions": td["action"],
-                    "reward": nxt["reward"].reshape(-1),
-                    "is_success": nxt["is_success"].reshape(-1),
-                    "terminated": nxt["terminated"].reshape(-1),
-                }
-            )
+            if gym_env is not None:
+                records.append(_gym_episode(gym_env, actor, steps))
+            else:
+                records.append(_torchrl_episode(env, actor, steps))
     env.close()
     try:
         with atomic_path(out) as tmp:  # a shard file is complete or absent

@@ -49,13 +49,18 @@ class _Expert:
     def act(self, observation: Tensor, goal: Tensor) -> Tensor:
         raise NotImplementedError
 
-    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = self.act(tensordict.get("observation"), tensordict.get("desired_goal"))
+    def action(self, observation: Tensor, goal: Tensor) -> Tensor:
+        """The action :meth:`__call__` writes: :meth:`act`, plus the noise, clamped to [-1, 1]."""
+        action = self.act(observation, goal)
         if self.noise:
             action = action + self.noise * torch.randn(
                 action.shape, generator=self.generator, device=action.device, dtype=action.dtype
             )
-        tensordict.set("action", action.clamp(-1, 1))
+        return action.clamp(-1, 1)
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self.action(tensordict.get("observation"), tensordict.get("desired_goal"))
+        tensordict.set("action", action)
         return tensordict
 
     def __repr__(self) -> str:

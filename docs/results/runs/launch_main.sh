@@ -9,17 +9,23 @@
 #
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
-#   STAGE=baselines WGCSL, GCSL, AM, DDPG, fp32, one seed per process
+#   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL and
+#                   DDPG (fp32), 3 seeds stacked per process on the fast path; AM (no fast
+#                   path: fp32 TensorDict losses) one seed per process
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
-# JOBS=N processes at once (default: the cores).
+# JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
+# cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
 set -euo pipefail
 cd "$(dirname "$0")/../../.." && . .venv/bin/activate
 JOBS=${JOBS:-$(nproc)}
-TASKS="FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"
-data="--dataset FetchReach=datasets/FetchReach-random-1M --dataset DClawTurn=datasets/DClawTurn-random-1M"
-for t in FetchPush FetchPickAndPlace FetchSlide HandReach; do data="$data --dataset $t=datasets/$t-mix-1M"; done
+TASKS=${TASKS:-"FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"}
+data=""  # the G.3 datasets of the tasks in $TASKS: 1M random, or 100k expert + 900k random
+for t in $TASKS; do
+  case $t in FetchReach|DClawTurn) data="$data --dataset $t=datasets/$t-random-1M";;
+             *) data="$data --dataset $t=datasets/$t-mix-1M";; esac
+done
 budget="updates=40000 eval.every=2000 eval.episodes=20 eval.final_episodes=100 checkpoint.every=2000 lr_schedule=cosine"
-sweep="python -u recipes/sweep.py --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
+sweep="python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
 case "${STAGE:-gofar}" in
   datasets)
     for t in FetchReach DClawTurn; do
@@ -31,9 +37,12 @@ case "${STAGE:-gofar}" in
   gofar)
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
   baselines)
-    $sweep --algorithms wgcsl gcsl am ddpg --tasks $TASKS $data --stack 1 -- $budget ;;
+    $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true
+    $sweep --algorithms gcsl ddpg --tasks $TASKS $data --stack 3 -- $budget
+    $sweep --algorithms am --tasks $TASKS $data --stack 1 -- $budget ;;
   ablations)
-    $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks FetchPush FetchPickAndPlace FetchSlide \
+    manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
+    $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
       $data --stack 3 -- $budget precision=bf16 compile=true ;;
   *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
 esac
