@@ -194,6 +194,38 @@ def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
         )
 
 
+def test_an_interrupted_mixture_keeps_its_finished_parts(tmp_path, monkeypatch):
+    """Killed during the random part: the expert part's shards stay, and are reused."""
+    import importlib
+
+    collect_module = importlib.import_module("torchrl_gofar.data.collect")
+
+    calls = {"shards": 0}
+    real = collect_module._collect_shard
+
+    def counting(*args, **kwargs):
+        calls["shards"] += 1
+        if args[1] == "random" and calls.get("fail"):
+            raise KeyboardInterrupt  # the collection is stopped in the second part
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "_collect_shard", counting)
+    kwargs = dict(num_episodes=4, shard_episodes=1, num_workers=0, progress=False)
+    path = tmp_path / "mix"
+    calls["fail"] = True
+    with pytest.raises(KeyboardInterrupt):
+        collect_composition("FetchPush", {"expert": 0.5, "random": 0.5}, path=path, **kwargs)
+    assert len(list((tmp_path / ".mix.expert").glob("shard_*.pt"))) == 2
+    calls.update(fail=False, shards=0)
+    done = collect_composition("FetchPush", {"expert": 0.5, "random": 0.5}, path=path, **kwargs)
+    assert calls["shards"] == 2  # only the random part's two shards were collected
+    fresh = collect_composition(
+        "FetchPush", {"expert": 0.5, "random": 0.5}, path=tmp_path / "fresh", **kwargs
+    )
+    assert done.checksum == fresh.checksum
+    assert not (tmp_path / ".mix.expert").exists() and not (tmp_path / ".mix.random").exists()
+
+
 def test_plan_transfer_recipe_runs_caches_and_reports(tmp_path):
     """The G.4 experiment end to end at toy size: planner, evaluations, table, plot, cache."""
     data = tmp_path / "push"

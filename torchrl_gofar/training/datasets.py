@@ -88,9 +88,10 @@ def collect_composition(
             overwrite=overwrite,
             **common,
         )
-    parts = []
+    parts, part_dirs = [], []
     for i, (name, frac) in enumerate(mixture.items()):
         part_dir = path.parent / f".{path.name}.{name}"
+        part_dirs.append(part_dir)
         part = collect(
             task_obj.name,
             policies.get(name, name),
@@ -101,9 +102,12 @@ def collect_composition(
             **common,
         )
         parts.append((part, frac))
-        shutil.rmtree(part_dir, ignore_errors=True)
     ds = EpisodicDataset.mix(parts, num_episodes=num_episodes, seed=seed)
     ds.save(path, overwrite=overwrite)
+    # only now: an interruption during a later part (or the mixing) resumes every
+    # finished part from its shards instead of collecting it again
+    for part_dir in part_dirs:
+        shutil.rmtree(part_dir, ignore_errors=True)
     return EpisodicDataset.load(path, task=task_obj.name)
 
 
