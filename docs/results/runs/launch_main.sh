@@ -27,12 +27,14 @@ done
 budget="updates=40000 eval.every=2000 eval.episodes=20 eval.final_episodes=100 checkpoint.every=2000 lr_schedule=cosine"
 sweep="python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
 case "${STAGE:-gofar}" in
-  datasets)
-    for t in FetchReach DClawTurn; do
-      [ -e datasets/$t-random-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --workers 1 --out datasets/$t-random-1M
-    done
-    for t in FetchPush FetchPickAndPlace FetchSlide HandReach; do
-      [ -e datasets/$t-mix-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --mixture expert=0.1 random=0.9 --workers 1 --out datasets/$t-mix-1M
+  datasets)  # in the order of $TASKS; one worker (the other cores train)
+    for t in $TASKS; do
+      case $t in
+        FetchReach|DClawTurn)
+          [ -e datasets/$t-random-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --workers 1 --out datasets/$t-random-1M ;;
+        *)
+          [ -e datasets/$t-mix-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --mixture expert=0.1 random=0.9 --workers 1 --out datasets/$t-mix-1M ;;
+      esac
     done ;;
   gofar)
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
