@@ -19,7 +19,12 @@ import torch
 
 from torchrl_gofar.training import ConfigError, Trainer
 from torchrl_gofar.training.fast import FastGoFARStep, PackedSampler, _Chain
-from torchrl_gofar.training.fast_actor_critic import FastDDPGStep, FastGCSLStep, FastWGCSLStep
+from torchrl_gofar.training.fast_actor_critic import (
+    FastAMStep,
+    FastDDPGStep,
+    FastGCSLStep,
+    FastWGCSLStep,
+)
 
 UPDATES = 25
 
@@ -69,6 +74,8 @@ CASES = [
     ("wgcsl", {"advantage": "data"}),
     ("ddpg", {}),  # clamped TD target, actor through the frozen critic, action penalty
     ("gcsl", {}),  # the actor alone
+    ("am", {}),  # conservative term over random actions (FetchReach: goal chaining on)
+    ("am", {"goal_chaining": False, "num_random_actions": 3}),
 ]
 
 
@@ -77,9 +84,12 @@ def test_fast_path_equals_tensordict_losses(cache, tmp_path, algorithm, options)
     torch.set_num_threads(1)
     slow = Trainer(_config(cache, tmp_path / "a", algorithm, False, **options), log=print)
     fast = Trainer(_config(cache, tmp_path / "b", algorithm, True, **options), log=print)
-    expected = {"wgcsl": FastWGCSLStep, "ddpg": FastDDPGStep, "gcsl": FastGCSLStep}.get(
-        algorithm, FastGoFARStep
-    )
+    expected = {
+        "wgcsl": FastWGCSLStep,
+        "ddpg": FastDDPGStep,
+        "gcsl": FastGCSLStep,
+        "am": FastAMStep,
+    }.get(algorithm, FastGoFARStep)
     assert not slow.fast and isinstance(fast.stepper, expected)
     assert _relative_gap(slow.algorithm.state_dict(), fast.algorithm.state_dict())[0] == 0.0
     h_slow, h_fast = _train(slow, UPDATES), _train(fast, UPDATES)
@@ -152,10 +162,11 @@ def test_hand_written_input_gradient_matches_double_backward(activation):
 
 def test_fast_path_choice_and_fallback(cache, tmp_path):
     messages = []
-    trainer = Trainer(_config(cache, tmp_path / "a", "am", "auto"), log=messages.append)
+    # IQL has no fast path (nor does a probabilistic GCSL actor)
+    trainer = Trainer(_config(cache, tmp_path / "a", "iql", "auto"), log=messages.append)
     assert not trainer.fast and any("fast path not available" in m for m in messages)
     with pytest.raises(ConfigError, match="no fast path"):
-        Trainer(_config(cache, tmp_path / "b", "am", True), log=print)
+        Trainer(_config(cache, tmp_path / "b", "iql", True), log=print)
     with pytest.raises(ConfigError, match="fast_path"):
         Trainer(_config(cache, tmp_path / "c", "gofar", "yes"), log=print)
     with pytest.raises(ConfigError, match="precision"):
@@ -182,7 +193,7 @@ def test_bf16_trains_with_float32_weights(cache, tmp_path, fast_path):
     assert 0 < gap < 0.1
 
 
-@pytest.mark.parametrize("algorithm", ["gofar", "wgcsl", "ddpg"])
+@pytest.mark.parametrize("algorithm", ["gofar", "wgcsl", "ddpg", "am"])
 def test_compiled_fast_step_equals_eager_fast_step(cache, tmp_path, algorithm):
     torch.set_num_threads(1)
     cfg = _config(cache, tmp_path / "a", algorithm, True)

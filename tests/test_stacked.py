@@ -52,6 +52,7 @@ def _gap(a: dict, b: dict) -> float:
         ("wgcsl", {}),
         ("ddpg", {}),
         ("gcsl", {}),
+        ("am", {}),
     ],
 )
 def test_stacked_members_equal_separate_runs(cache, tmp_path, algorithm, options):
@@ -111,7 +112,7 @@ def test_member_run_dirs_and_bad_seeds(cache, tmp_path):
 def test_methods_without_a_fast_path_train_their_seeds_in_turn(cache, tmp_path):
     messages: list[str] = []
     finals = train_stacked(
-        {**_config(cache, "am", updates=4), "run_dir": str(tmp_path / "seed0")},
+        {**_config(cache, "iql", updates=4), "run_dir": str(tmp_path / "seed0")},
         [0, 1],
         log=messages.append,
     )
@@ -121,7 +122,7 @@ def test_methods_without_a_fast_path_train_their_seeds_in_turn(cache, tmp_path):
 
 def test_seeds_trained_in_turn_resume_from_different_updates(cache, tmp_path):
     """Killed while seed 0 trains (seed 1 not started): resuming trains both to the end."""
-    cfg = {**_config(cache, "am", updates=20), "run_dir": str(tmp_path / "seed0")}
+    cfg = {**_config(cache, "iql", updates=20), "run_dir": str(tmp_path / "seed0")}
     train({**cfg, "updates": 10}, log=lambda *_: None)  # seed 0's checkpoint is at 10
     finals = train_stacked({**cfg, "resume": True}, [0, 1], log=lambda *_: None)
     assert [f["updates"] for f in finals] == [20, 20]

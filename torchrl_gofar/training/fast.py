@@ -351,9 +351,10 @@ class FastGoFARStep(StackedMembers):
 
 def _step_class(algorithm) -> type:
     """The fast step of ``algorithm``'s method; :class:`Unsupported` when there is none."""
-    from torchrl_gofar.objectives import GCSLLoss, GoFARLoss, WGCSLLoss
+    from torchrl_gofar.objectives import ActionableModelLoss, GCSLLoss, GoFARLoss, WGCSLLoss
     from torchrl_gofar.objectives.ddpg_her import HERDDPGLoss
     from torchrl_gofar.training.fast_actor_critic import (  # imports this module
+        FastAMStep,
         FastDDPGStep,
         FastGCSLStep,
         FastWGCSLStep,
@@ -367,6 +368,8 @@ def _step_class(algorithm) -> type:
         return FastDDPGStep
     if isinstance(algorithm.loss, GCSLLoss):
         return FastGCSLStep
+    if isinstance(algorithm.loss, ActionableModelLoss):
+        return FastAMStep
     raise Unsupported(f"no fast path for {algorithm.name} ({type(algorithm.loss).__name__})")
 
 
@@ -383,7 +386,7 @@ def make_fast_step(
     """``(step, reason)``: the fast update of ``algorithm``, or ``(None, why not)``.
 
     Covered: the GoFAR family (``gofar``, ``gofar_her``, ``gofar_binary``,
-    ``gofar_kl``, ``gofar_paper``; any f-divergence), ``wgcsl``, ``ddpg`` and ``gcsl``
+    ``gofar_kl``, ``gofar_paper``; any f-divergence), ``wgcsl``, ``ddpg``, ``am`` and ``gcsl``
     (:mod:`~torchrl_gofar.training.fast_actor_critic`) built by
     :func:`~torchrl_gofar.training.build_algorithm`.
     """

@@ -1,4 +1,4 @@
-"""The baselines on the fast path: WGCSL, DDPG+HER and GCSL updates on plain tensors.
+"""The baselines on the fast path: WGCSL, DDPG+HER, ActionableModel and GCSL updates on plain tensors.
 
 The costliest baselines of the comparison (an actor, a critic and both their
 targets). As for GoFAR (:mod:`~torchrl_gofar.training.fast`), only how the
@@ -18,6 +18,11 @@ Covered, with the library's networks (deterministic actor, a
   ``wgcsl`` config; either advantage form, targets on or off);
 * :class:`FastDDPGStep`: :class:`~torchrl_gofar.objectives.HERDDPGLoss`
   (the ``ddpg`` config) with ``loss_function="l2"`` and ``reduction="mean"``;
+* :class:`FastAMStep`: :class:`~torchrl_gofar.objectives.ActionableModelLoss`
+  (the ``am`` config: conservative term over uniform random actions, goal
+  chaining on or off) with ``loss_function="l2"`` and ``reduction="mean"``;
+  the random actions are drawn outside the compiled region, from the global
+  RNG (a member's own stream when stacked), after the batch, as the loss draws them;
 * :class:`FastGCSLStep`: :class:`~torchrl_gofar.objectives.GCSLLoss` with a
   deterministic actor (the ``gcsl`` config), ``reduction="mean"``: no critic.
 
@@ -39,7 +44,7 @@ from torchrl_gofar.training.fast_networks import (
 )
 from torchrl_gofar.training.fast_sampler import FastBatch, PackedSampler
 
-__all__ = ["FastDDPGStep", "FastGCSLStep", "FastWGCSLStep"]
+__all__ = ["FastAMStep", "FastDDPGStep", "FastGCSLStep", "FastWGCSLStep"]
 
 
 class _FastActorCriticStep(StackedMembers):
@@ -114,8 +119,12 @@ class _FastActorCriticStep(StackedMembers):
     def _check(self, algorithm) -> None:
         raise NotImplementedError
 
-    def _main_losses(self, b: FastBatch) -> tuple[Tensor, list[dict[str, Tensor]]]:
+    def _main_losses(self, b: FastBatch, *draws: Tensor) -> tuple[Tensor, list[dict[str, Tensor]]]:
         raise NotImplementedError
+
+    def _draws(self, batch: FastBatch) -> tuple[Tensor, ...]:
+        """Random tensors the losses need, drawn eagerly (outside a compiled region)."""
+        return ()
 
     # -- stacked members ------------------------------------------------------------
     def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
@@ -175,7 +184,7 @@ class _FastActorCriticStep(StackedMembers):
                 self.optimizer.param_groups, algo.optimizer.param_groups, strict=True
             ):
                 group["lr"] = own["lr"]
-        total, stats = self._main(batch)
+        total, stats = self._main(batch, *self._draws(batch))
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()
@@ -275,6 +284,94 @@ class FastDDPGStep(_FastActorCriticStep):
             }
         )
         return (loss_value + loss_actor + loss_l2).sum(), stats
+
+
+class FastAMStep(_FastActorCriticStep):
+    """ActionableModel's update (``ActionableModelLoss`` through ``OfflineAlgorithm.update``)."""
+
+    def _check(self, algorithm) -> None:
+        from torchrl_gofar.objectives import ActionableModelLoss
+
+        loss = algorithm.loss
+        if not isinstance(loss, ActionableModelLoss):
+            raise Unsupported(f"{type(loss).__name__} is not an ActionableModelLoss")
+        if loss.loss_function != "l2" or loss.reduction != "mean":
+            raise Unsupported("only loss_function='l2' with reduction='mean' is covered")
+        if loss.generator is not None:
+            raise Unsupported("a loss with its own random-action generator is not covered")
+
+    def _draws(self, batch: FastBatch) -> tuple[Tensor]:
+        # ActionableModelLoss.random_actions: U(low, high), [B, N, action_dim], after the batch
+        loss, action = self.loss, batch.action
+        shape = (action.shape[-2], loss.num_random_actions, action.shape[-1])
+        u = [
+            torch.rand(shape, device=action.device, dtype=action.dtype, generator=g)
+            for g in self.generators
+        ]
+        u = u[0] if self.members is None else torch.stack(u)
+        low = loss.action_low.to(device=action.device, dtype=action.dtype)
+        high = loss.action_high.to(device=action.device, dtype=action.dtype)
+        return (low + (high - low) * u,)
+
+    def _main_losses(
+        self, b: FastBatch, random_actions: Tensor
+    ) -> tuple[Tensor, list[dict[str, Tensor]]]:
+        from torchrl_gofar.goal_sources import RANDOM_GOAL_SOURCE
+        from torchrl_gofar.objectives._common import clamp_target
+
+        loss = self.loss
+        n, num = b.observation.shape[-2], random_actions.shape[-2]
+        chain = (b.goal_source == RANDOM_GOAL_SOURCE).unsqueeze(-1) if loss.goal_chaining else None
+        frozen = self.critic.chain.with_weights(
+            [(w.detach(), None if c is None else c.detach()) for w, c in self.critic.chain.layers]
+        )
+        lead = b.observation.shape[:-2]
+
+        def per_action(x: Tensor) -> Tensor:  # [.., B, dim] -> [.., B * N, dim], each row N times
+            return x.unsqueeze(-2).expand(*lead, n, num, x.shape[-1]).reshape(*lead, n * num, -1)
+
+        with self._autocast():
+            with torch.no_grad():
+                next_action = self.actor(b.next_observation, b.goal, chain=self.target_actor)
+                next_q = self.critic(
+                    b.next_observation, b.goal, next_action.float(), chain=self.target_critic
+                ).float()
+            q = self.critic(b.observation, b.goal, b.action).float()
+            q_rand = self.critic(
+                per_action(b.observation),
+                per_action(b.goal),
+                random_actions.reshape(*lead, n * num, -1),
+            ).float()
+            pred = self.actor(b.observation, b.goal).float()
+            q_pi = self.critic(b.observation, b.goal, pred, chain=frozen).float()
+        target = b.reward + self.gamma * b.not_terminated * next_q
+        if chain is not None and loss.chain_target == "next_q":
+            target = torch.where(chain, next_q, target)
+        target = clamp_target(target, loss.target_bounds, self.gamma)
+        loss_qvalue = (q - target).pow(2).squeeze(-1).mean(-1)
+        q_rand = q_rand.reshape(*lead, n, num)
+        per_state = (torch.softmax(q_rand.detach(), dim=-1) * q_rand).sum(-1)
+        if loss.subtract_data_q:
+            per_state = per_state - q.squeeze(-1)
+        conservative = per_state.mean(-1)
+        loss_conservative = loss.conservative_coeff * conservative
+        loss_actor = (-q_pi.squeeze(-1)).mean(-1)
+        chain_fraction = (
+            torch.zeros_like(loss_actor) if chain is None else chain.float().squeeze(-1).mean(-1)
+        )
+        stats = self._per_member(
+            {
+                "loss_qvalue": loss_qvalue.detach(),
+                "loss_conservative": loss_conservative.detach(),
+                "loss_actor": loss_actor.detach(),
+                "pred_value": q.detach().squeeze(-1).mean(-1),
+                "target_value": target.squeeze(-1).mean(-1),
+                "conservative_q": conservative.detach(),
+                "chain_fraction": chain_fraction,
+                "random_q_mean": q_rand.detach().mean((-2, -1)),
+            }
+        )
+        return (loss_qvalue + loss_conservative + loss_actor).sum(), stats
 
 
 class FastGCSLStep(_FastActorCriticStep):

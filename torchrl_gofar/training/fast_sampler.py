@@ -32,6 +32,7 @@ class FastBatch(NamedTuple):
     initial_observation: Tensor
     reward: Tensor  # the task reward of (next achieved goal, goal)
     goal_offset: Tensor  # int64 [B]: steps to the state that achieved the goal (-1: kept)
+    goal_source: Tensor  # int64 [B]: index into goal_sources.STRATEGIES
 
 
 class PackedSampler:
@@ -125,4 +126,5 @@ class PackedSampler:
             initial_observation=relabel.initial_observation[episode].to(torch.float32),
             reward=reward,
             goal_offset=offset,
+            goal_source=source,
         )

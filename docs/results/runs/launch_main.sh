@@ -9,9 +9,9 @@
 #
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
-#   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL and
-#                   DDPG (fp32), 3 seeds stacked per process on the fast path; AM (no fast
-#                   path: fp32 TensorDict losses) one seed per process
+#   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL,
+#                   DDPG and AM (fp32: bf16 not checked for them), 3 seeds stacked per
+#                   process on the fast path
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
@@ -40,8 +40,7 @@ case "${STAGE:-gofar}" in
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
   baselines)
     $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true
-    $sweep --algorithms gcsl ddpg --tasks $TASKS $data --stack 3 -- $budget
-    $sweep --algorithms am --tasks $TASKS $data --stack 1 -- $budget ;;
+    $sweep --algorithms gcsl ddpg am --tasks $TASKS $data --stack 3 -- $budget ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
     $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
