@@ -12,6 +12,11 @@
 #   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL,
 #                   DDPG and AM (fp32: bf16 not checked for them), 3 seeds stacked per
 #                   process on the fast path
+#   STAGE=am_bf16   AM in bf16 on FetchPush, 3 seeds (summaries to docs/results/am_bf16_check):
+#                   AM is the costliest baseline (5.6 GFLOP per update, 10 random actions;
+#                   5.4 updates/s fp32, 12.2 bf16 on the fast path, docs/performance.md); if it
+#                   matches the fp32 AM runs of the comparison on FetchPush, the other tasks'
+#                   AM runs may use bf16 (AM_PRECISION=bf16), saving ~3.5 core-hours per task
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
@@ -40,7 +45,12 @@ case "${STAGE:-gofar}" in
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
   baselines)
     $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true
-    $sweep --algorithms gcsl ddpg am --tasks $TASKS $data --stack 3 -- $budget ;;
+    $sweep --algorithms gcsl ddpg --tasks $TASKS $data --stack 3 -- $budget
+    $sweep --algorithms am --tasks $TASKS $data --stack 3 -- $budget precision=${AM_PRECISION:-fp32} ;;
+  am_bf16)
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/am_bf16_check \
+      --summaries docs/results/am_bf16_check --seeds 0 1 2 --jobs $JOBS --algorithms am --tasks FetchPush \
+      --dataset FetchPush=datasets/FetchPush-mix-1M --stack 3 -- $budget precision=bf16 ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
     $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
