@@ -290,3 +290,21 @@ def test_a_divergence_from_the_users_own_module_reaches_the_recipe(tmp_path, mon
         resolve_config({"algorithm": {"name": "gofar", "divergence": "nope"}})
     with pytest.raises(ValueError, match="no FDivergence named"):
         get_divergence("my_divs:Missing")
+
+
+def test_public_kl_is_the_unstable_form_of_the_public_code():
+    """``kl_public``: log(mean(exp(y))) without max-shift and unnormalised exp(y) weights."""
+    public, stable = get_divergence("kl_public"), get_divergence("kl")
+    assert get_divergence("kl_unstable").name == "kl_public"
+    y = torch.linspace(-3.0, 4.0, 50, dtype=torch.float64)
+    w = torch.rand(50, dtype=torch.float64) + 0.1
+    # the same dual as the stable log-mean-exp where nothing overflows, weighted or not
+    assert float(public.dual_term(y)) == pytest.approx(float(stable.dual_term(y)), rel=1e-12)
+    assert float(public.dual_term(y, w)) == pytest.approx(float(stable.dual_term(y, w)), rel=1e-12)
+    assert float(public.dual_term(y)) == pytest.approx(math.log(float(torch.exp(y).mean())))
+    # per-sample exp(y), not normalised by the batch (the public code's weights)
+    torch.testing.assert_close(public.density_ratio(y), torch.exp(y))
+    # one residual past ~88.7 in float32: the public form overflows, the stable one does not
+    big = torch.tensor([0.0, 1.0, 100.0])
+    assert math.isinf(float(public.dual_term(big)))
+    assert math.isfinite(float(stable.dual_term(big)))

@@ -70,6 +70,7 @@ CASES = [
     ("gofar_binary", {}),  # task reward, no discriminator
     ("gofar_her", {}),  # relabelled goals
     ("gofar_kl", {}),  # normalised KL dual, clipped weights
+    ("gofar_kl", {"divergence": "kl_public"}),  # the public code's unstable form
     ("wgcsl", {}),  # critic + actor and both targets, "policy" advantage, offset weights
     ("wgcsl", {"advantage": "data"}),
     ("ddpg", {}),  # clamped TD target, actor through the frozen critic, action penalty

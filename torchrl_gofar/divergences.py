@@ -48,6 +48,7 @@ __all__ = [
     "FDivergence",
     "Chi2",
     "KL",
+    "PublicKL",
     "SquaredHellinger",
     "JensenShannon",
     "ReverseKL",
@@ -378,6 +379,36 @@ class KL(FDivergence):
 
     def __repr__(self) -> str:
         return f"KL(normalized={self.normalized})"
+
+
+@register_divergence("kl_public", aliases=("kl_unstable",))
+class PublicKL(KL):
+    r"""KL as the public GoFAR code computes it: the paper's numerically unstable form.
+
+    ``dual_term`` is ``log(mean(exp(y)))`` with no max-shift (eq. 47 written
+    directly), which is ``inf`` as soon as one residual exceeds ~88.7 in
+    float32, and ``density_ratio`` is the unnormalised ``exp(y)`` (the public
+    code clips it at 10: ``gofar_kl``'s ``max_weight``). Equal to
+    :class:`KL`'s dual for moderate residuals; kept for the ablation the paper
+    reports as collapsing ("GoFAR (KL) collapses due to the use of an unstable
+    f-divergence", table 7): ``python recipes/train.py algorithm=gofar_kl
+    algorithm.divergence=kl_public``. Use :class:`KL` otherwise.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(normalized=True, **kwargs)
+
+    def dual_term(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        if weight is None:
+            return torch.log(torch.exp(y).mean())
+        weight = weight.expand_as(y)
+        return torch.log((torch.exp(y) * weight).sum() / weight.sum())
+
+    def density_ratio(self, y: Tensor, weight: Tensor | None = None) -> Tensor:
+        return torch.exp(y)
+
+    def __repr__(self) -> str:
+        return "PublicKL()"
 
 
 @register_divergence("squared_hellinger", aliases=("hellinger",))

@@ -17,8 +17,11 @@ variant          reward ``("next","reward")`` goals          ``GoFARLoss`` optio
 f-divergence (:func:`~torchrl_gofar.divergences.available_divergences`).
 
 Sources: GoFAR uses no relabeling and the discriminator reward of the current
-achieved goal and the goal (public code); GoFAR (KL) clips its weights
-``exp(y)`` at 10 (public code). The paper does not give GoFAR (HER)'s
+achieved goal and the goal (public code); GoFAR (KL) clips its weights at 10
+(public code), here the self-normalised ``exp(y) / E[exp y]`` of eq. 48 with
+the stable log-mean-exp dual; ``divergence="kl_public"`` gives the public
+code's unnormalised ``exp(y)`` and unshifted ``log(mean(exp(y)))``
+(:class:`~torchrl_gofar.divergences.PublicKL`). The paper does not give GoFAR (HER)'s
 relabel ratio; we use "future" goals with ratio 1.0 (the best rate of the
 supervised baselines in table 4); override it with ``relabel_ratio=``.
 """

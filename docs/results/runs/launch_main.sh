@@ -54,6 +54,10 @@ case "${STAGE:-gofar}" in
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
     $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
-      $data --stack 3 -- $budget precision=bf16 compile=true ;;
+      $data --stack 3 -- $budget precision=bf16 compile=true
+    # GoFAR (KL) with the public code's unstable form (its own root: the same run names)
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
+      --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
+      --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public ;;
   *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
 esac

@@ -1,4 +1,6 @@
-# GoFAR (KL), table 7: KL divergence, weights exp(y) clipped at 10 (public-code profile)
+# GoFAR (KL), table 7: KL divergence (stable log-mean-exp dual, weights exp(y)/E[exp y]
+# clipped at 10); divergence=kl_public is the public code's unstable form (unshifted
+# log(mean(exp(y))), weights exp(y) clipped at 10)
 name: gofar_kl
 variant: gofar_kl
 hidden: [256, 256, 256]    # public code: 3x256 ReLU (table 3: 2 layers)
@@ -15,7 +17,7 @@ goal_statistics: desired   # public code: goal normaliser from desired goals ("a
 init: xavier               # public code: xavier-uniform weights, zero biases ("default": torch's)
 dual_scale: 1.0              # public code: log mean exp(y)
 actor_action_reduction: mean  # public code: mean over batch and action dims (sum: Algorithm 2)
-divergence: null           # null: the variant's (chi2_paper; kl for gofar_kl); any registered name
+divergence: null           # null: the variant's (kl); kl_public: the public code's form; any registered name
 relabel_ratio: null        # null: the variant's (0 for GoFAR, 1.0 "future" for gofar_her)
 max_weight: variant        # policy weight clip; "variant": none for chi2, 10 for KL (public code)
 delay_value: true          # public code: target V(s') (false: the full dual gradient, Algorithm 2)
