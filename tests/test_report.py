@@ -349,6 +349,18 @@ def test_paper_ablation_table_when_variant_present(tmp_path):
     assert ablation["FetchReach"] == ["27.80 ± 0.55", "**28.30 ± 0.65**"]
 
 
+def test_gofar_paper_runs_stand_beside_the_papers_gofar_column(tmp_path):
+    """``gofar_paper`` (the appendix's settings) is reported next to the paper's GoFAR."""
+    final = {"discounted_return": 12.0, "final_distance": 0.02, "success_rate": 0.9}
+    for algorithm in ("gofar_paper", "wgcsl"):
+        write_run(tmp_path, "FetchPush", algorithm, 0, final, finished_evals(final))
+    md = format_markdown(summarize(find_runs(tmp_path)))
+    ours, paper = tables(section(md, "Success rate"))[:2]
+    assert ours["Task"] == ["GoFAR (paper)", "WGCSL"]
+    assert paper["Task"] == ["GoFAR", "WGCSL"]
+    assert paper["FetchPush"][0].startswith("**0.88")  # table 6's GoFAR on FetchPush
+
+
 def test_paper_data():
     t4 = paper_results.PAPER_TABLES["discounted_return"]
     assert t4.number == 4 and t4.values["FetchReach"]["gcsl"] == (20.91, 2.78)

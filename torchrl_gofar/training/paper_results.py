@@ -44,12 +44,14 @@ __all__ = [
     "BEST_HER_RATE",
     "PAPER_ABLATION",
     "PAPER_ALGORITHMS",
+    "PAPER_COLUMN_OF",
     "PAPER_CITATION",
     "PAPER_SEEDS",
     "PAPER_TABLES",
     "PAPER_TASKS",
     "SEEDS_NOTE",
     "PaperTable",
+    "paper_column",
     "paper_tables_for",
 ]
 
@@ -70,6 +72,20 @@ PAPER_ALGORITHMS: dict[str, str] = {
     "GoFAR (Binary)": "gofar_binary",
     "GoFAR (KL)": "gofar_kl",
 }
+
+#: library algorithms reported in another algorithm's column of the paper's tables:
+#: ``gofar_paper`` is GoFAR with the appendix's settings (the paper's own GoFAR column)
+PAPER_COLUMN_OF: dict[str, str] = {"gofar_paper": "gofar"}
+
+
+def paper_column(algorithm: str) -> str:
+    """The paper's column an algorithm's runs stand beside (``gofar_paper`` -> ``gofar``).
+
+    >>> paper_column("gofar_paper"), paper_column("wgcsl")
+    ('gofar', 'wgcsl')
+    """
+    return PAPER_COLUMN_OF.get(algorithm, algorithm)
+
 
 #: the paper's row order ("FetchPick" in the tables is FetchPickAndPlace)
 PAPER_TASKS: tuple[str, ...] = (

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.paper_results import PAPER_TABLES
+from torchrl_gofar.training.paper_results import PAPER_TABLES, paper_column
 from torchrl_gofar.training.report_tables import METRIC_TITLES, Summary
 from torchrl_gofar.training.runs import (
     TASK_ORDER,
@@ -310,7 +310,7 @@ def plot_summary(
         mean = [c.mean if c else np.nan for c in cells]
         std = [c.std if c else 0.0 for c in cells]
         ax.bar(x, mean, width, yerr=std, color=f"C{i % 10}", label=summary.display(label))
-        algorithm = summary.algorithm(label)
+        algorithm = paper_column(summary.algorithm(label))
         if paper is None or algorithm not in paper.algorithms:
             continue
         ref = [paper.values.get(t, {}).get(algorithm, (np.nan, 0.0)) for t in tasks]

@@ -28,6 +28,7 @@ from torchrl_gofar.training.paper_results import (
     PAPER_SEEDS,
     SEEDS_NOTE,
     PaperTable,
+    paper_column,
     paper_tables_for,
 )
 from torchrl_gofar.training.runs import (
@@ -481,7 +482,7 @@ def _paper_section(
 def _paper_sections(summary: Summary, metric: str, her_noted: bool) -> tuple[list[str], bool]:
     """The paper's tables for ``metric`` (columns: the runs' algorithms, each once), and whether
     the HER note has been written (the rates hold for tables 4-6: say it once)."""
-    algorithms = list(dict.fromkeys(summary.algorithm(a) for a in summary.algorithms))
+    algorithms = list(dict.fromkeys(paper_column(summary.algorithm(a)) for a in summary.algorithms))
     tables = paper_tables_for(metric)
     main = set(tables[0].algorithms) if tables else set()
     lines: list[str] = []
