@@ -121,16 +121,8 @@ class FastGoFARStep(StackedMembers):
     ) -> None:
         from torchrl_gofar.objectives import GoFARLoss
 
-        if len(algorithms) != len(samplers) or not algorithms:
-            raise ValueError("one sampler per algorithm")
-        self.algorithms = list(algorithms)
-        self.samplers = list(samplers)
-        self.members = len(algorithms) if len(algorithms) > 1 else None
-        self.generators = list(generators) if generators else [None] * len(algorithms)
-        self.precision = precision
-        self.device = samplers[0].device
-        algorithm = self.algorithm = algorithms[0]
-        loss = self.loss = algorithm.loss
+        self._init_members(algorithms, samplers, precision, generators)
+        algorithm, loss = self.algorithm, self.loss
         for a in algorithms:
             if not isinstance(a.loss, GoFARLoss):
                 raise Unsupported(f"{type(a.loss).__name__} is not a GoFARLoss")
@@ -197,12 +189,6 @@ class FastGoFARStep(StackedMembers):
             self._main = torch.compile(self._main_losses, dynamic=False, mode=mode)
 
     # -- the pieces -------------------------------------------------------------
-    def sample(self) -> FastBatch:
-        if self.members is None:
-            return self.samplers[0].sample()
-        batches = [s.sample() for s in self.samplers]
-        return FastBatch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
-
     def _split(self, x: Tensor) -> list[Tensor]:
         return [x] if self.members is None else list(x.unbind(0))
 
@@ -323,12 +309,7 @@ class FastGoFARStep(StackedMembers):
     def update(self, batch: FastBatch, step: int):
         """One update; the stats of the run (a list of K dicts for stacked members)."""
         algo = self.algorithm
-        for a in self.algorithms:
-            a._apply_lr_schedule(step)
-        if self.members is not None and algo.lr_schedule != "constant":
-            for opt, member_opt, _ in self._optimizer_pairs():
-                for group, own in zip(opt.param_groups, member_opt(algo).param_groups, strict=True):
-                    group["lr"] = own["lr"]
+        self._apply_lr_schedules(step)
         if algo.discriminator_cycle is None:
             self.discriminator_step(batch)
         disc = self._last_disc

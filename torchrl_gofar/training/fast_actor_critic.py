@@ -71,23 +71,15 @@ class _FastActorCriticStep(StackedMembers):
     ) -> None:
         from torchrl_gofar.training.fast import autocast_context
 
-        if len(algorithms) != len(samplers) or not algorithms:
-            raise ValueError("one sampler per algorithm")
-        for a in algorithms:
+        self._init_members(algorithms, samplers, precision, generators)
+        for a in self.algorithms:
             self._check(a)
             if a.discriminator_loss is not None or a.reward is not None:
                 raise Unsupported(f"{a.name} with a learned reward is not covered")
             if a.exclude_terms:
                 raise Unsupported("excluded loss terms are not covered")
-        self.algorithms = list(algorithms)
-        self.samplers = list(samplers)
-        self.members = len(algorithms) if len(algorithms) > 1 else None
-        self.generators = list(generators) if generators else [None] * len(algorithms)
-        self.precision = precision
-        self.device = samplers[0].device
         self._autocast = lambda: autocast_context(precision, self.device)
-        self.algorithm = algorithms[0]
-        loss = self.loss = self.algorithm.loss
+        loss = self.loss
         self.actor = _GoalNet(_tensordict_module(loss.actor_network))
         self.critic = None
         if self._critic_attr is not None:
@@ -165,25 +157,13 @@ class _FastActorCriticStep(StackedMembers):
         return b.reward + self.gamma * b.not_terminated * next_q
 
     # -- the trainer's interface -----------------------------------------------------
-    def sample(self) -> FastBatch:
-        if self.members is None:
-            return self.samplers[0].sample()
-        batches = [s.sample() for s in self.samplers]
-        return FastBatch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
-
     def discriminator_step(self, batch: FastBatch) -> None:
         return None  # no discriminator (never due)
 
     def update(self, batch: FastBatch, step: int):
         """One update; the stats of the run (a list of K dicts for stacked members)."""
         algo = self.algorithm
-        for a in self.algorithms:
-            a._apply_lr_schedule(step)
-        if self.members is not None and algo.lr_schedule != "constant":
-            for group, own in zip(
-                self.optimizer.param_groups, algo.optimizer.param_groups, strict=True
-            ):
-                group["lr"] = own["lr"]
+        self._apply_lr_schedules(step)
         total, stats = self._main(batch, *self._draws(batch))
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()

@@ -21,6 +21,7 @@ from torchrl_gofar.training.fast_networks import (
     _target_tensors,
     _tensordict_module,
 )
+from torchrl_gofar.training.fast_sampler import FastBatch
 
 __all__ = ["StackedMembers"]
 
@@ -40,6 +41,42 @@ class StackedMembers:
 
     #: the networks of the main optimiser, in the order of its parameter groups
     _main_networks: tuple[str, ...] = ("actor", "value")
+
+    def _init_members(
+        self,
+        algorithms: list,
+        samplers: list,
+        precision: str,
+        generators: list[torch.Generator | None] | None,
+    ) -> None:
+        """The members (one run: ``members is None``), their samplers and RNG streams."""
+        if len(algorithms) != len(samplers) or not algorithms:
+            raise ValueError("one sampler per algorithm")
+        self.algorithms = list(algorithms)
+        self.samplers = list(samplers)
+        self.members = len(algorithms) if len(algorithms) > 1 else None
+        self.generators = list(generators) if generators else [None] * len(algorithms)
+        self.precision = precision
+        self.device = samplers[0].device
+        self.algorithm = self.algorithms[0]
+        self.loss = self.algorithm.loss
+
+    def sample(self) -> FastBatch:
+        """One batch per member (stacked ``[K, B, ...]``), each from its own sampler."""
+        if self.members is None:
+            return self.samplers[0].sample()
+        batches = [s.sample() for s in self.samplers]
+        return FastBatch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
+
+    def _apply_lr_schedules(self, step: int) -> None:
+        """Every member's learning-rate schedule at ``step``, copied into the stacked optimisers."""
+        algo = self.algorithm
+        for a in self.algorithms:
+            a._apply_lr_schedule(step)
+        if self.members is not None and algo.lr_schedule != "constant":
+            for opt, member_opt, _ in self._optimizer_pairs():
+                for group, own in zip(opt.param_groups, member_opt(algo).param_groups, strict=True):
+                    group["lr"] = own["lr"]
 
     def _member_chains(self, algorithm) -> dict[str, list[tuple]]:
         loss = algorithm.loss
