@@ -200,6 +200,11 @@ def test_collection_workers_die_with_a_killed_parent(tmp_path):
             parent.kill()
 
 
+def _bytes(t: torch.Tensor) -> torch.Tensor:
+    t = t.contiguous()
+    return t.to(torch.uint8) if t.dtype == torch.bool else t.view(torch.uint8)
+
+
 @pytest.mark.parametrize(("task", "policy"), [("FetchReach", "random"), ("FetchPush", "expert")])
 def test_direct_gym_episodes_equal_torchrl_rollouts(tmp_path, task, policy):
     """The bare-simulator episode loop records exactly what ``env.rollout`` records."""
@@ -220,6 +225,21 @@ def test_direct_gym_episodes_equal_torchrl_rollouts(tmp_path, task, policy):
         assert a.keys() == b.keys()
         for key in a:
             assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
-            assert torch.equal(a[key], b[key]), key
+            # bytes, not values: torch.equal(-0.0, 0.0) holds, a checksum tells them apart
+            assert torch.equal(_bytes(a[key]), _bytes(b[key])), key
     # the episodes differ from one another (the seeds advanced): not a constant record
     assert not torch.equal(slow[0]["obs"], slow[1]["obs"])
+
+
+def test_direct_gym_collection_gives_the_torchrl_checksum(tmp_path, monkeypatch):
+    """A whole small dataset: the same sha256 through either episode loop (rewards' -0.0 too)."""
+    import functools
+    import importlib
+
+    module = importlib.import_module("torchrl_gofar.data.collect")
+    real = module._collect_shard
+    kwargs = dict(num_episodes=6, shard_episodes=3, num_workers=0, progress=False)
+    direct = collect("FetchReach", "random", path=tmp_path / "direct", **kwargs)
+    monkeypatch.setattr(module, "_collect_shard", functools.partial(real, direct=False))
+    torchrl = collect("FetchReach", "random", path=tmp_path / "torchrl", **kwargs)
+    assert direct.checksum == torchrl.checksum

@@ -105,8 +105,9 @@ def _gym_episode(gym_env, actor, steps: int) -> dict[str, Tensor]:
 
     As ``env.rollout(steps, actor, break_when_any_done=True)``: an unseeded
     reset, the policy on the float32 observation and goal, the float32 action
-    as numpy, the reward as float32, ``info["is_success"]`` as the success flag,
-    and a stop after the step that terminates or truncates.
+    as numpy, the reward summed onto 0 (TorchRL's frame-skip sum, which turns
+    the simulator's ``-0.0`` into ``+0.0``) as float32, ``info["is_success"]``
+    as the success flag, and a stop after the step that terminates or truncates.
     """
     obs, _ = gym_env.reset()
     observations, goals_achieved, goals = [obs["observation"]], [obs["achieved_goal"]], []
@@ -118,7 +119,7 @@ def _gym_episode(gym_env, actor, steps: int) -> dict[str, Tensor]:
         obs, reward, terminated, truncated, info = gym_env.step(action.numpy())
         observations.append(obs["observation"])
         goals_achieved.append(obs["achieved_goal"])
-        rewards.append(reward)
+        rewards.append(0 + reward)  # as GymLikeEnv sums it: 0 + (-0.0) is +0.0, bit for bit
         successes.append(bool(info.get("is_success", False)) if isinstance(info, dict) else False)
         terminals.append(bool(terminated))
         if terminated or truncated:
