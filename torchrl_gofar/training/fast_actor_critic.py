@@ -147,14 +147,23 @@ class _FastActorCriticStep(StackedMembers):
             return [columns]
         return [{k: v[i] for k, v in columns.items()} for i in range(self.members)]
 
-    def _bootstrap(self, b: FastBatch) -> Tensor:
-        """``r + gamma (1 - terminated) Q'(s', pi'(s'))``, unclamped (targets where delayed)."""
+    def _bootstrap(self, b: FastBatch) -> tuple[Tensor, Tensor]:
+        """``(r + gamma (1 - terminated) Q'(s', pi'(s')), Q'(s', pi'(s')))``, unclamped.
+
+        The targets where delayed, else the online networks.
+        """
         with torch.no_grad():
             next_action = self.actor(b.next_observation, b.goal, chain=self.target_actor)
             next_q = self.critic(
                 b.next_observation, b.goal, next_action.float(), chain=self.target_critic
             ).float()
-        return b.reward + self.gamma * b.not_terminated * next_q
+        return b.reward + self.gamma * b.not_terminated * next_q, next_q
+
+    def _frozen_critic(self) -> _Chain:
+        """The critic with its weights detached: an actor loss through it moves only the actor."""
+        return self.critic.chain.with_weights(
+            [(w.detach(), None if c is None else c.detach()) for w, c in self.critic.chain.layers]
+        )
 
     # -- the trainer's interface -----------------------------------------------------
     def discriminator_step(self, batch: FastBatch) -> None:
@@ -195,7 +204,7 @@ class FastWGCSLStep(_FastActorCriticStep):
 
         loss = self.loss
         with self._autocast():
-            target = self._bootstrap(b)
+            target, _ = self._bootstrap(b)
             pred = self.actor(b.observation, b.goal).float()
             q = self.critic(b.observation, b.goal, b.action).float()
             if loss.advantage_type == "policy":
@@ -239,12 +248,9 @@ class FastDDPGStep(_FastActorCriticStep):
 
     def _main_losses(self, b: FastBatch) -> tuple[Tensor, list[dict[str, Tensor]]]:
         loss = self.loss
-        # the critic with its weights detached: the actor's loss moves only the actor (DDPGLoss)
-        frozen = self.critic.chain.with_weights(
-            [(w.detach(), None if c is None else c.detach()) for w, c in self.critic.chain.layers]
-        )
+        frozen = self._frozen_critic()  # DDPGLoss: the actor's loss moves only the actor
         with self._autocast():
-            target = self._bootstrap(b)
+            target, _ = self._bootstrap(b)
             q = self.critic(b.observation, b.goal, b.action).float()
             pred = self.actor(b.observation, b.goal).float()
             q_pi = self.critic(b.observation, b.goal, pred, chain=frozen).float()
@@ -302,20 +308,14 @@ class FastAMStep(_FastActorCriticStep):
         loss = self.loss
         n, num = b.observation.shape[-2], random_actions.shape[-2]
         chain = (b.goal_source == RANDOM_GOAL_SOURCE).unsqueeze(-1) if loss.goal_chaining else None
-        frozen = self.critic.chain.with_weights(
-            [(w.detach(), None if c is None else c.detach()) for w, c in self.critic.chain.layers]
-        )
+        frozen = self._frozen_critic()
         lead = b.observation.shape[:-2]
 
         def per_action(x: Tensor) -> Tensor:  # [.., B, dim] -> [.., B * N, dim], each row N times
             return x.unsqueeze(-2).expand(*lead, n, num, x.shape[-1]).reshape(*lead, n * num, -1)
 
         with self._autocast():
-            with torch.no_grad():
-                next_action = self.actor(b.next_observation, b.goal, chain=self.target_actor)
-                next_q = self.critic(
-                    b.next_observation, b.goal, next_action.float(), chain=self.target_critic
-                ).float()
+            target, next_q = self._bootstrap(b)
             q = self.critic(b.observation, b.goal, b.action).float()
             q_rand = self.critic(
                 per_action(b.observation),
@@ -324,7 +324,6 @@ class FastAMStep(_FastActorCriticStep):
             ).float()
             pred = self.actor(b.observation, b.goal).float()
             q_pi = self.critic(b.observation, b.goal, pred, chain=frozen).float()
-        target = b.reward + self.gamma * b.not_terminated * next_q
         if chain is not None and loss.chain_target == "next_q":
             target = torch.where(chain, next_q, target)
         target = clamp_target(target, loss.target_bounds, self.gamma)
