@@ -103,19 +103,47 @@ def plan(args, datasets: dict[str, str]) -> list[tuple[list[Path], list[str]]]:
     return runs
 
 
+def _wanted_updates(overrides: list[str]) -> int | None:
+    wanted = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0] == "updates"]
+    try:
+        return int(wanted[-1]) if wanted else None
+    except ValueError:
+        return None
+
+
 def finished(run_dir: Path, overrides: list[str]) -> bool:
     """A run is done when it has ``final.json`` for the requested ``updates`` (a finished run
     asked for more updates is extended by ``resume=true``)."""
     final = run_dir / "final.json"
     if not final.exists():
         return False
-    wanted = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0] == "updates"]
-    if not wanted:
+    wanted = _wanted_updates(overrides)
+    if wanted is None:
         return True
     try:
-        return int(json.loads(final.read_text())["updates"]) == int(wanted[-1])
+        return int(json.loads(final.read_text())["updates"]) == wanted
     except (ValueError, KeyError, TypeError):
         return False  # an unreadable final.json: let train.py say what is wrong
+
+
+def diverged(run_dir: Path, overrides: list[str]) -> dict | None:
+    """The run's ``diverged.json`` if it diverged before the requested ``updates``: terminal,
+    since resuming replays the same batches into the same divergence (not retried; delete
+    the run directory, or change the config, to train it again)."""
+    from torchrl_gofar.training.run_dir import read_diverged
+
+    record = read_diverged(run_dir)
+    if record is None:
+        return None
+    wanted = _wanted_updates(overrides)
+    try:
+        return record if wanted is None or int(record.get("update")) <= wanted else None
+    except (TypeError, ValueError):
+        return record
+
+
+def done(run_dir: Path, overrides: list[str]) -> bool:
+    return finished(run_dir, overrides) or diverged(run_dir, overrides) is not None
 
 
 def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
@@ -335,20 +363,29 @@ def main(argv: list[str] | None = None) -> int:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    todo = [(d, c) for d, c in runs if not all(finished(m, overrides) for m in d)]
+    todo = [(d, c) for d, c in runs if not all(done(m, overrides) for m in d)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool, tqdm(total=len(todo), unit="run") as bar:
-        futures = [pool.submit(run_one, d, c) for d, c in todo]
+        futures = {pool.submit(run_one, d, c): d for d, c in todo}
         for fut in as_completed(futures):
             run_dir, rc, seconds = fut.result()
             bar.update(1)
-            status = "ok" if rc == 0 else f"FAILED (exit {rc})"
+            # a process whose runs all finished or diverged is done: a divergence is a result
+            ok = rc == 0 or all(done(m, overrides) for m in futures[fut])
+            status = "ok" if rc == 0 else ("diverged" if ok else f"FAILED (exit {rc})")
             bar.write(f"{run_dir}: {status} in {seconds:.0f} s")
-            if rc != 0:
+            if not ok:
                 failed.append(run_dir)
             if args.summaries:
                 export_summaries(args.root, args.summaries, bar.write)
+    lost = [(m, diverged(m, overrides)) for d, _ in runs for m in d]
+    lost = [(m, r) for m, r in lost if r is not None]
+    if lost:
+        print(
+            "diverged runs (not retried; reports list them and leave them out of the tables):\n  "
+            + "\n  ".join(f"{m}: update {r.get('update')}, {r.get('reason')}" for m, r in lost)
+        )
     if failed:
         print("failed runs (see their stdout.log):\n  " + "\n  ".join(map(str, failed)))
         return 1

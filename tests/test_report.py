@@ -423,7 +423,7 @@ def test_build_report_files(runs_root, tmp_path, capsys):
 
     runs = tables(section(result.markdown, "Runs"))[0]
     assert runs["FetchPush"][:3] == ["WGCSL", "0, 1, 2", "2 (50/100)"]
-    assert runs["FetchReach"][3:] == ["100", "`aaaaaaaaaaaa`", "yes"]
+    assert runs["FetchReach"][3:] == ["—", "100", "`aaaaaaaaaaaa`", "yes"]  # none diverged
 
     # default output directory
     default = build_report(runs_root, plots=False, quiet=True)

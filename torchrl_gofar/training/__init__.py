@@ -22,7 +22,7 @@ from torchrl_gofar.training.config import (
 )
 from torchrl_gofar.training.datasets import collect_composition, prepare_dataset
 from torchrl_gofar.training.stacked import train_stacked
-from torchrl_gofar.training.trainer import EVAL_COLUMNS, RunError, Trainer, train
+from torchrl_gofar.training.trainer import EVAL_COLUMNS, RunDiverged, RunError, Trainer, train
 
 __all__ = [
     "ALGORITHMS",
@@ -32,6 +32,7 @@ __all__ = [
     "DEFAULT_CONFIG",
     "EVAL_COLUMNS",
     "OfflineAlgorithm",
+    "RunDiverged",
     "RunError",
     "Trainer",
     "available_algorithms",

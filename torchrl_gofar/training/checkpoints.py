@@ -109,8 +109,8 @@ def check_resumable(cfg: dict[str, Any], run_dir: Path) -> None:
     """Refuse ``cfg`` if ``run_dir`` holds another run, or a run it may not resume.
 
     A new directory passes (``resume=true`` on one starts the run). Without
-    ``resume``, the same finished run passes with ``cfg["resume"]`` set to
-    ``True``, so that it is reported instead of retrained.
+    ``resume``, the same finished (or diverged) run passes with ``cfg["resume"]``
+    set to ``True``, so that it is reported instead of retrained.
     """
     saved = run_dir / "config.yaml"
     if not saved.exists():  # a new run (resume=true on a new directory starts one)
@@ -118,8 +118,9 @@ def check_resumable(cfg: dict[str, Any], run_dir: Path) -> None:
     old = _load_yaml(saved)
     if not cfg["resume"]:
         same = not [d for d in config_differences(old, cfg) if d not in ("resume", "progress")]
-        if same and (run_dir / "final.json").exists():
-            cfg["resume"] = True  # the same finished run: report it instead of retraining
+        if same and any((run_dir / f).exists() for f in ("final.json", "diverged.json")):
+            # the same finished (or diverged) run: report it instead of retraining
+            cfg["resume"] = True
             return
         raise RunError(
             f"run directory {str(run_dir)!r} already holds a run: pass resume=true to "

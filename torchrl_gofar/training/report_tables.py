@@ -190,7 +190,9 @@ class Summary:
             ``algorithms`` holds the run labels (the methods: the algorithm
             names unless runs were labelled, see :func:`~torchrl_gofar.training.runs.label_runs`).
         runs: every run (the curves use them all).
-        warnings: problems worth a look (unfinished runs, differing datasets).
+        warnings: problems worth a look (unfinished or diverged runs, differing datasets).
+        diverged: ``(task, label) ->`` the number of its runs that diverged (left out of
+            the cell's statistics; the tables print the count beside the cell).
         algorithm_of: label -> algorithm name (a label missing here is one).
         display_names: label -> table header (default: the algorithm's display name).
     """
@@ -204,6 +206,7 @@ class Summary:
     warnings: list[str] = field(default_factory=list)
     algorithm_of: dict[str, str] = field(default_factory=dict)
     display_names: dict[str, str] = field(default_factory=dict)
+    diverged: dict[tuple[str, str], int] = field(default_factory=dict)
 
     def table(self, metric: str) -> dict[tuple[str, str], CellStats]:
         """``(task, label) -> CellStats`` for one metric."""
@@ -223,12 +226,27 @@ def _std(values: np.ndarray) -> float:
 
 
 def _unfinished_warnings(runs: Sequence[Run], include_unfinished: bool) -> list[str]:
-    unfinished = [r for r in runs if not r.finished]
-    if not unfinished:
-        return []
-    how = "tables use their last evaluation" if include_unfinished else "curves only"
-    listed = ", ".join(f"{r.name} (update {r.updates or 0}/{r.target_updates})" for r in unfinished)
-    return [f"{len(unfinished)} unfinished run(s) without final.json ({how}): {listed}"]
+    warnings = []
+    unfinished = [r for r in runs if not r.finished and r.diverged is None]
+    if unfinished:
+        how = "tables use their last evaluation" if include_unfinished else "curves only"
+        listed = ", ".join(
+            f"{r.name} (update {r.updates or 0}/{r.target_updates})" for r in unfinished
+        )
+        warnings.append(f"{len(unfinished)} unfinished run(s) without final.json ({how}): {listed}")
+    lost = [r for r in runs if r.diverged is not None]
+    if lost:
+        listed = "; ".join(f"{r.name} ({_diverged_at(r)})" for r in lost)
+        warnings.append(
+            f"{len(lost)} run(s) diverged (a non-finite loss or weight stopped them; left out "
+            f"of the tables, counted in their cells, curves up to the divergence): {listed}"
+        )
+    return warnings
+
+
+def _diverged_at(run: Run) -> str:
+    d = run.diverged or {}
+    return f"update {d.get('update', '?')}/{run.target_updates}: {d.get('reason', '?')}"
 
 
 def _dataset_warnings(runs: Sequence[Run]) -> list[str]:
@@ -284,6 +302,11 @@ def summarize(
     warnings += _dataset_warnings(runs)
 
     algorithm_of = {r.label: r.algorithm for r in runs}
+    diverged = {
+        key: n
+        for key, group in group_runs(runs).items()
+        if (n := sum(r.diverged is not None for r in group))
+    }
     return Summary(
         metrics=metrics,
         tasks=tuple(_order({t for t, _ in cells}, TASK_ORDER)),
@@ -294,6 +317,7 @@ def summarize(
         warnings=warnings,
         algorithm_of=algorithm_of,
         display_names={r.label: r.display for r in runs},
+        diverged=diverged,
     )
 
 
@@ -309,9 +333,10 @@ def _markdown_table(
     higher_is_better: bool,
     fmt: Callable[..., str],
     names: Callable[[str], str] = display_name,
+    notes: Mapping[tuple[str, str], str] | None = None,
 ) -> list[str]:
     # cells: (task, column) -> (mean, std, n or None); fmt(mean, std, n) -> str;
-    # names(column) -> its header
+    # names(column) -> its header; notes: (task, column) -> text after the cell
     lines = [
         "| Task | " + " | ".join(names(a) for a in algorithms) + " |",
         "|---|" + "---:|" * len(algorithms),
@@ -334,6 +359,7 @@ def _markdown_table(
                 row.append(_MISSING)
                 continue
             text = fmt(*cells[(task, a)]) + (" ⋆" if a == starred else "")
+            text += (notes or {}).get((task, a), "")
             bold = best is not None and ranks.get(a) == best  # NaN cells are never best
             row.append(f"**{text}**" if bold else text)
         lines.append(f"| {task} | " + " | ".join(row) + " |")
@@ -499,12 +525,14 @@ def _runs_section(summary: Summary) -> list[str]:
     lines = [
         "## Runs",
         "",
-        "| Task | Algorithm | Seeds | Unfinished | Updates | Dataset sha256 | Same dataset |",
-        "|---|---|---|---|---|---|---|",
+        "| Task | Algorithm | Seeds | Unfinished | Diverged | Updates | Dataset sha256 "
+        "| Same dataset |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for (task, label), group in group_runs(summary.runs).items():
         finished = [r for r in group if r.finished]
-        unfinished = [r for r in group if not r.finished]
+        unfinished = [r for r in group if not r.finished and r.diverged is None]
+        lost = [r for r in group if r.diverged is not None]
         shas = sorted({r.dataset_sha256 for r in group} - {None})
         same = "?" if not shas else ("yes" if len(shas) == 1 else "**no**")
         updates = sorted({r.updates for r in finished if r.updates is not None})
@@ -513,6 +541,8 @@ def _runs_section(summary: Summary) -> list[str]:
             summary.display(label),
             ", ".join(str(r.seed) for r in group),
             ", ".join(f"{r.seed} ({r.updates or 0}/{r.target_updates})" for r in unfinished)
+            or _MISSING,
+            ", ".join(f"{r.seed} (update {(r.diverged or {}).get('update', '?')})" for r in lost)
             or _MISSING,
             ", ".join(str(u) for u in updates) or _MISSING,
             ", ".join(f"`{s[:12]}`" for s in shas) or "?",
@@ -530,13 +560,17 @@ def format_markdown(
     A column per run label; the paper's tables have a column per algorithm.
     """
     n_done = sum(r.finished for r in summary.runs)
-    n_open = len(summary.runs) - n_done
+    n_lost = sum(r.diverged is not None for r in summary.runs)
+    n_open = len(summary.runs) - n_done - n_lost
     lines = ["# Results", ""]
     where = f" under `{root}`" if root is not None else ""
     lines += [
-        f"{len(summary.runs)} runs{where} ({n_done} finished, {n_open} unfinished). "
-        "Cells: mean ± sample std over seeds (number of seeds) of each run's final "
-        "evaluation; **bold** = best in the row (ties all bold); ⋆ = best cell significantly "
+        f"{len(summary.runs)} runs{where} ({n_done} finished, {n_open} unfinished"
+        + (f", {n_lost} diverged" if n_lost else "")
+        + "). Cells: mean ± sample std over seeds (number of seeds) of each run's final "
+        "evaluation"
+        + (" (diverged runs are left out and counted beside the cell)" if n_lost else "")
+        + "; **bold** = best in the row (ties all bold); ⋆ = best cell significantly "
         f"above the second best (Welch's t-test, two-sided, p < {SIGNIFICANCE_LEVEL}); "
         f"{_MISSING} = no run. Average rank: per task, 1 = best (ties share the average "
         "rank), averaged over the tasks an algorithm has.",
@@ -565,6 +599,7 @@ def format_markdown(
             higher_is_better=HIGHER_IS_BETTER[metric],
             fmt=lambda mean, std, n, d=d: format_cell(mean, std, n, d),
             names=summary.display,
+            notes={k: f", {n} diverged" for k, n in summary.diverged.items()},
         )
         lines.append("")
         if paper:

@@ -12,12 +12,18 @@ it, with the errors it raises (:class:`RunError`):
 * ``eval.csv``: its columns (:data:`EVAL_COLUMNS`), appending a row, and
   cutting it back to the rows a checkpoint knows of (:func:`truncate_eval_csv`);
 * :func:`drop_leftovers`: the metrics of a start that died before its first
-  checkpoint, deleted before the run starts over.
+  checkpoint, deleted before the run starts over;
+* ``diverged.json`` (:func:`write_diverged` / :func:`read_diverged`): the record
+  of a run stopped by a non-finite loss or weight (:class:`RunDiverged`). It is
+  terminal: resuming the run would replay the same batches from the same
+  checkpoint into the same divergence, so ``resume=true`` reports it instead of
+  training again, sweeps skip it and reports list it.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 import os
 import platform
 from collections.abc import Mapping
@@ -29,13 +35,20 @@ from torchrl_gofar.evaluation import METRICS
 
 __all__ = [
     "EVAL_COLUMNS",
+    "DIVERGED",
+    "RunDiverged",
     "RunError",
     "append_eval_row",
     "drop_leftovers",
     "eval_csv",
     "lock_run_dir",
+    "read_diverged",
     "truncate_eval_csv",
+    "write_diverged",
 ]
+
+#: a diverged run's record, next to its config.yaml
+DIVERGED = "diverged.json"
 
 EVAL_COLUMNS = (
     "update",
@@ -47,6 +60,38 @@ EVAL_COLUMNS = (
 
 class RunError(RuntimeError):
     """The run directory is in a state the request cannot continue from."""
+
+
+class RunDiverged(RunError):
+    """A run stopped on a non-finite loss or weight; ``record`` is its ``diverged.json``."""
+
+    def __init__(self, message: str, record: Mapping[str, Any]):
+        super().__init__(message)
+        self.record = dict(record)
+
+
+def write_diverged(run_dir: Path, record: Mapping[str, Any]) -> None:
+    """Write ``diverged.json`` (atomically; non-finite floats as strings, valid JSON)."""
+    import json
+
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)  # "nan", "inf": JSON has no literal for them
+        return {k: clean(x) for k, x in v.items()} if isinstance(v, dict) else v
+
+    _atomic_write_text(run_dir / DIVERGED, json.dumps(clean(dict(record)), indent=2) + "\n")
+
+
+def read_diverged(run_dir: Path) -> dict[str, Any] | None:
+    """The run's ``diverged.json``, or ``None`` if it has none (or an unreadable one)."""
+    import json
+
+    path = run_dir / DIVERGED
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
 
 
 def _dump_yaml(data: Mapping, path: Path) -> None:

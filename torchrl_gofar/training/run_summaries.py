@@ -1,7 +1,8 @@
 """Copy the small files of training runs somewhere they can be committed.
 
 A run directory holds checkpoints (megabytes) next to the few files a report
-needs: ``config.yaml``, ``eval.csv`` and, once finished, ``final.json`` (plus
+needs: ``config.yaml``, ``eval.csv`` and, once finished, ``final.json`` (or
+``diverged.json`` for a run stopped by a non-finite loss; plus
 the CSV logger's ``logs/scalars/``, which the diagnostics figure reads).
 :func:`export_run_summaries` copies exactly those, in the same layout under a
 destination (e.g. ``docs/results/runs/``), so that ``recipes/report.py`` on
@@ -35,7 +36,7 @@ from torchrl_gofar.training.runs import _hidden
 __all__ = ["SUMMARY_FILES", "export_run_summaries"]
 
 #: the files of a run directory that the report reads (logs only with ``logs=True``)
-SUMMARY_FILES = ("config.yaml", "eval.csv", "final.json")
+SUMMARY_FILES = ("config.yaml", "eval.csv", "final.json", "diverged.json")
 
 
 def _run_dirs(root: Path) -> list[Path]:
@@ -66,7 +67,7 @@ def export_run_summaries(
     """Copy every run's :data:`SUMMARY_FILES` (and with ``logs`` its ``logs/scalars/*.csv``)
     from ``runs_root`` to the same relative path under ``dest``; return the files written.
 
-    ``finished_only`` skips runs without ``final.json`` (by default an unfinished
+    ``finished_only`` skips runs without ``final.json`` or ``diverged.json`` (by default an unfinished
     run's config and evaluations are copied too: the report shows them as
     unfinished, in the curves only).
 
@@ -87,7 +88,7 @@ def export_run_summaries(
     for run in runs:
         if out == run or out in run.parents:
             continue  # an earlier export under runs_root itself
-        if finished_only and not (run / "final.json").is_file():
+        if finished_only and not any((run / f).is_file() for f in ("final.json", "diverged.json")):
             continue
         files = [run / name for name in SUMMARY_FILES if (run / name).is_file()]
         if logs:

@@ -5,7 +5,8 @@ A *run directory* is any directory (at any depth under the runs root, usually
 ``algorithm.name``, ``task.name``, ``seed`` and ``updates``. It also holds
 ``eval.csv`` (one row per evaluation: ``update, wall_time_s, episodes`` and each
 metric with its ``_std`` over evaluation episodes) and, once the run finished,
-``final.json`` (the final metrics, the update count and the dataset checksum).
+``final.json`` (the final metrics, the update count and the dataset checksum),
+or ``diverged.json`` if a non-finite loss or weight stopped it.
 
 Each run has a *label*, the method it stands for in the tables and plots
 (:func:`label_runs`): ``config.yaml``'s optional ``label`` if it has one, else
@@ -29,6 +30,7 @@ import yaml
 
 from torchrl_gofar.evaluation import METRICS
 from torchrl_gofar.training.algorithms import ALGORITHMS, display_name
+from torchrl_gofar.training.run_dir import read_diverged
 
 __all__ = [
     "ALGORITHM_ORDER",
@@ -123,6 +125,8 @@ class Run:
         label: the method the run stands for in the tables and plots (default
             the algorithm name; see :func:`label_runs`).
         config: the parsed ``config.yaml``.
+        diverged: the parsed ``diverged.json`` of a run stopped by a non-finite loss
+            or weight (see :class:`~torchrl_gofar.training.RunDiverged`), else ``None``.
     """
 
     path: Path
@@ -135,6 +139,7 @@ class Run:
     final: dict[str, Any] | None
     label: str = ""
     config: Mapping[str, Any] = field(default_factory=dict)
+    diverged: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not self.label:
@@ -168,11 +173,12 @@ class Run:
         return self.label
 
     def final_metrics(self, *, include_unfinished: bool = False) -> dict[str, float] | None:
-        """The metrics that enter the tables: ``final.json``'s, or (if allowed) the last eval row."""
+        """The metrics that enter the tables: ``final.json``'s, or (if allowed) the last eval row
+        of an unfinished run; never a diverged run's."""
         if self.final is not None:
             items = self.final["metrics"].items()
             return {k: float(v) for k, v in items if isinstance(v, int | float)}
-        if include_unfinished and len(self.curve["update"]):
+        if include_unfinished and self.diverged is None and len(self.curve["update"]):
             return {k: float(v[-1]) for k, v in self.curve.items() if k != "update"}
         return None
 
@@ -271,6 +277,7 @@ def load_run(
     run_dir = Path(run_dir)
     config = _load_config(run_dir / "config.yaml")
     name = str(run_dir.relative_to(root)) if root is not None else str(run_dir)
+    final = _load_final(run_dir / "final.json", metrics, config)
     return Run(
         path=run_dir,
         name=name,
@@ -279,9 +286,10 @@ def load_run(
         seed=config["seed"],
         target_updates=config["updates"],
         curve=_load_eval(run_dir / "eval.csv", metrics),
-        final=_load_final(run_dir / "final.json", metrics, config),
+        final=final,
         label=config["label"] or config["algorithm"],
         config=config["config"],
+        diverged=read_diverged(run_dir) if final is None else None,
     )
 
 

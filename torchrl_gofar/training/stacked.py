@@ -28,7 +28,7 @@ import torch
 
 from torchrl_gofar.training.config import ConfigError, resolve_config
 from torchrl_gofar.training.fast import make_stacked_step
-from torchrl_gofar.training.trainer import RunError, Trainer
+from torchrl_gofar.training.trainer import RunDiverged, RunError, Trainer
 
 __all__ = ["member_run_dirs", "train_stacked"]
 
@@ -93,64 +93,119 @@ def train_stacked(
         member.generator.set_state(torch.get_rng_state())
         members.append(member)
     finals: dict[int, dict[str, Any]] = {}
+    diverged: list[RunDiverged] = []
     active: list[Trainer] = []
     for i, member in enumerate(members):
-        final = member.start()
+        try:
+            final = member.start()
+        except RunDiverged as err:  # diverged before: terminal, the others go on
+            log(str(err))
+            diverged.append(err)
+            continue
         if final is not None:
             finals[i] = final
         else:
             active.append(member)
-    if active:
-        first = active[0]
-        step, why = make_stacked_step(
-            [m.algorithm for m in active],
-            first.dataset,
-            [m.relabel for m in active],
-            cfg["batch_size"],
-            [m.generator for m in active],
-            device=first.device,
-            precision=cfg["precision"],
-            compile=cfg["compile"],
+    while active:
+        # a member that diverges leaves the stack; the others go on in a stack rebuilt from
+        # their synced weights, Adam states and RNG streams (tests/test_stacked.py)
+        active, lost = _train_stack(active, members, finals, cfg, log)
+        diverged += lost
+    if diverged:
+        done = [members[i].run_dir for i in sorted(finals)]
+        err = RunDiverged(
+            f"{len(diverged)} of {len(members)} stacked runs diverged "
+            f"({', '.join(str(e.record.get('seed')) for e in diverged)}; their diverged.json "
+            f"says where); finished: {', '.join(map(str, done)) or 'none'}.",
+            diverged[0].record,
         )
-        if step is None:
-            if cfg["fast_path"] is True:
-                for m in active:
-                    m.close()
-                raise ConfigError(f"fast_path=true, but there is no fast path here: {why}.")
-            log(f"no stacked update ({why}); training the seeds one after the other")
-            for m in active:
-                # back on the global RNG, from where this member's own stream stands
-                torch.set_rng_state(m.generator.get_state())
-                m.generator = None
-                finals[members.index(m)] = m.run_started()
-            return [finals[i] for i in range(len(members))]
-        counts = {m.update_count for m in active}
-        if len(counts) > 1:  # one after the other (above) may differ; a stacked step may not
-            for m in active:
-                m.close()
-            raise RunError(
-                "stacked members must continue from the same update; their checkpoints are at "
-                f"{sorted(counts)} ({[str(m.run_dir) for m in active]}). Resume them one by one."
-            )
-        for m in active:
-            m.stacked_with = len(active)
-        try:
-            try:
-                _loop(active, step, cfg["updates"])
-            finally:
-                for m in active:
-                    m.close()
-            step.sync_to_members()
-            for m in active:
-                finals[members.index(m)] = m.finish()
-        except BaseException:
-            for m in active:
-                m._unlock()
-            raise
+        err.finals = [finals.get(i) for i in range(len(members))]
+        raise err
     return [finals[i] for i in range(len(members))]
 
 
-def _loop(members: list[Trainer], step, updates: int) -> None:
+def _train_stack(
+    active: list[Trainer],
+    members: list[Trainer],
+    finals: dict[int, dict[str, Any]],
+    cfg: Mapping[str, Any],
+    log: Callable,
+) -> tuple[list[Trainer], list[RunDiverged]]:
+    """Train ``active`` to the end (into ``finals``), or until members diverge: then return
+    the members still training and the divergences."""
+    first = active[0]
+    step, why = make_stacked_step(
+        [m.algorithm for m in active],
+        first.dataset,
+        [m.relabel for m in active],
+        cfg["batch_size"],
+        [m.generator for m in active],
+        device=first.device,
+        precision=cfg["precision"],
+        compile=cfg["compile"],
+    )
+    lost: list[RunDiverged] = []
+    if step is None:
+        if cfg["fast_path"] is True:
+            for m in active:
+                m.close()
+            raise ConfigError(f"fast_path=true, but there is no fast path here: {why}.")
+        log(f"no stacked update ({why}); training the seeds one after the other")
+        for m in active:
+            # back on the global RNG, from where this member's own stream stands
+            torch.set_rng_state(m.generator.get_state())
+            m.generator = None
+            try:
+                finals[members.index(m)] = m.run_started()
+            except RunDiverged as err:
+                log(str(err))
+                lost.append(err)
+        return [], lost
+    counts = {m.update_count for m in active}
+    if len(counts) > 1:  # one after the other (above) may differ; a stacked step may not
+        for m in active:
+            m.close()
+        raise RunError(
+            "stacked members must continue from the same update; their checkpoints are at "
+            f"{sorted(counts)} ({[str(m.run_dir) for m in active]}). Resume them one by one."
+        )
+    for m in active:
+        m.stacked_with = len(active)
+    try:
+        try:
+            gone = _loop(active, step, cfg["updates"])
+        except BaseException:
+            for m in active:
+                m.close()
+            raise
+        if gone:
+            for m, _ in gone:
+                m.close()
+                m._unlock()
+            rest = [m for m in active if m not in dict(gone)]
+            step.sync_to_members()  # the survivors' weights, Adam states and targets
+            for _, err in gone:
+                log(f"{err} {len(rest)} stacked member(s) go on.")
+            return rest, [err for _, err in gone]
+        for m in active:
+            m.close()
+        step.sync_to_members()
+        for m in active:
+            try:
+                finals[members.index(m)] = m.finish()
+            except RunDiverged as err:  # caught by the final evaluation's weight check
+                log(str(err))
+                m._unlock()
+                lost.append(err)
+    except BaseException:
+        for m in active:
+            m._unlock()
+        raise
+    return [], lost
+
+
+def _loop(members: list[Trainer], step, updates: int) -> list[tuple[Trainer, RunDiverged]]:
+    # the members that diverged at one update (the loop stops there), or [] at ``updates``
     algorithm = members[0].algorithm
     while members[0].update_count < updates:
         t0 = time.perf_counter()
@@ -161,5 +216,12 @@ def _loop(members: list[Trainer], step, updates: int) -> None:
         seconds = time.perf_counter() - t0
         if any(m.reads_weights_after(k + 1) for m in members):
             step.sync_to_members()  # evaluation and checkpoints read the members' modules
+        gone = []
         for member, member_stats in zip(members, stats, strict=True):
-            member.record(member_stats, seconds)
+            try:
+                member.record(member_stats, seconds)
+            except RunDiverged as err:  # the others still record this update
+                gone.append((member, err))
+        if gone:
+            return gone
+    return []

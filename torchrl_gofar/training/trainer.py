@@ -57,7 +57,9 @@ from torchrl_gofar.training.config import ConfigError, resolve_config
 from torchrl_gofar.training.datasets import prepare_dataset
 from torchrl_gofar.training.fast import autocast_context, make_fast_step
 from torchrl_gofar.training.run_dir import (
+    DIVERGED,
     EVAL_COLUMNS,
+    RunDiverged,
     RunError,
     _atomic_write_text,
     _dump_yaml,
@@ -65,11 +67,20 @@ from torchrl_gofar.training.run_dir import (
     drop_leftovers,
     eval_csv,
     lock_run_dir,
+    read_diverged,
     truncate_eval_csv,
+    write_diverged,
 )
 from torchrl_gofar.training.run_dir import _load_yaml as _load_yaml  # re-export
 
-__all__ = ["EVAL_COLUMNS", "RunError", "Trainer", "train"]
+__all__ = ["EVAL_COLUMNS", "RunDiverged", "RunError", "Trainer", "train"]
+
+
+def _int(value: Any) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return 0
 
 
 def _check_logger_backend(backend: str) -> None:
@@ -156,6 +167,7 @@ class Trainer:
         self.stepper = self._make_stepper(relabel) if build_stepper else None
         self.update_count = 0
         self.wall_time = 0.0
+        self._checkpoint_update: int | None = None  # the update of the last checkpoint written
         self.logger = None
         self._logger_state = None
         self.eval_rows: list[dict[str, Any]] = []
@@ -228,6 +240,7 @@ class Trainer:
             except NotImplementedError:
                 pass
         write_checkpoint(path, state)
+        self._checkpoint_update = self.update_count
         return path
 
     def load_checkpoint(self) -> bool:
@@ -243,6 +256,7 @@ class Trainer:
                 self.generator.set_state(state["rng"]["torch"])
             self.update_count = int(state["update"])
             self.wall_time = float(state["wall_time_s"])
+            self._checkpoint_update = self.update_count
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise RunError(
                 f"{path} is not a checkpoint of this run ({type(err).__name__}: "
@@ -327,6 +341,16 @@ class Trainer:
         """Resume if asked, write config.yaml, open the logger; ``final.json`` if already done."""
         cfg = self.cfg
         final_path = self.run_dir / "final.json"
+        diverged = read_diverged(self.run_dir) if cfg["resume"] else None
+        # a run asked to stop before the update it diverged at may still finish
+        if diverged is not None and _int(diverged.get("update")) <= cfg["updates"]:
+            raise RunDiverged(
+                f"{self.run_dir} diverged at update {diverged.get('update')} "
+                f"({diverged.get('reason')}; {DIVERGED}); resuming would replay the same "
+                "batches into the same divergence. To train it again, delete the run "
+                "directory (or choose another run_dir), with a config that should not diverge.",
+                diverged,
+            )
         resumed = cfg["resume"] and self.load_checkpoint()
         if resumed and final_path.exists():
             final = json.loads(final_path.read_text())
@@ -341,6 +365,7 @@ class Trainer:
             )
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._lock_handle = lock_run_dir(self.run_dir)  # released at exit (or by finish)
+        (self.run_dir / DIVERGED).unlink(missing_ok=True)  # a fresh start or an extension
         if not resumed:
             if drop_leftovers(self.run_dir):
                 self.log(f"{self.run_dir}: no checkpoint to resume from; starting over")
@@ -405,20 +430,36 @@ class Trainer:
     def _check_losses(self, values: Mapping[str, float]) -> None:
         bad = {k: v for k, v in values.items() if "loss" in k and not math.isfinite(v)}
         if bad:
-            raise RunError(
-                f"{self.run_dir}: non-finite loss at update {self.update_count} ({bad}); the "
-                "run stops here so that no checkpoint or final.json holds NaN weights. The last "
-                "good checkpoint is kept; lower the learning rates or check the data."
-            )
+            self._diverged(f"non-finite loss {bad}", bad)
 
     def _check_weights(self) -> None:
         """Raise before a NaN network is evaluated, checkpointed or reported."""
         for name, p in self.algorithm.named_parameters():
             if not bool(torch.isfinite(p).all()):
-                raise RunError(
-                    f"{self.run_dir}: parameter {name} is not finite at update "
-                    f"{self.update_count}; the run stops without overwriting its last checkpoint."
-                )
+                self._diverged(f"parameter {name} is not finite", {})
+
+    def _diverged(self, reason: str, losses: Mapping[str, float]) -> None:
+        """Write ``diverged.json`` and raise :class:`RunDiverged`; the last checkpoint stays."""
+        record = {
+            "task": self.task.name,
+            "algorithm": self.cfg["algorithm"]["name"],
+            "seed": self.cfg["seed"],
+            "update": self.update_count,
+            "target_updates": self.cfg["updates"],
+            "reason": reason,
+            "losses": dict(losses),
+            # the update of the last good checkpoint (None: no checkpoint yet)
+            "checkpoint_update": self._checkpoint_update,
+            "wall_time_s": self.wall_time,
+        }
+        write_diverged(self.run_dir, record)
+        raise RunDiverged(
+            f"{self.run_dir}: {reason} at update {self.update_count}; the run stops here so "
+            f"that no checkpoint or final.json holds NaN weights ({DIVERGED} records it; the "
+            "last good checkpoint is kept). Lower the learning rates or check the data, and "
+            "train it again in a new run directory.",
+            record,
+        )
 
     def close(self) -> None:
         self._bar.close()

@@ -1,0 +1,189 @@
+"""A run that diverges (non-finite loss or weight) is a result, not a crash to retry.
+
+It stops without a NaN checkpoint or ``final.json`` and writes ``diverged.json``;
+resuming it reports the divergence instead of replaying the same batches into it;
+in a stack of seeds it leaves the stack and the other members finish with the
+weights they would have had alone; sweeps skip it; reports list it and count it
+beside its cell.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_gofar.training import RunDiverged, train, train_stacked
+from torchrl_gofar.training import stacked as stacked_module
+from torchrl_gofar.training.report import build_report
+from torchrl_gofar.training.run_summaries import export_run_summaries
+from torchrl_gofar.training.trainer import CHECKPOINT
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+import sweep  # noqa: E402
+
+
+def _config(cache: Path, run_dir: Path, updates: int = 20, **algo) -> dict:
+    return {
+        "algorithm": {"name": "gofar", "hidden": [32, 32], **algo},
+        "updates": updates,
+        "batch_size": 32,
+        "num_threads": 1,
+        "dataset": {"transitions": 500, "cache_dir": str(cache)},
+        "eval": {"every": 10, "episodes": 2, "final_episodes": 2, "num_envs": 1},
+        "checkpoint": {"every": 5},
+        "log": {"every": 2, "backend": "none"},
+        "run_dir": str(run_dir),
+        "progress": False,
+    }
+
+
+def _quiet(*_):
+    pass
+
+
+def test_a_diverged_run_records_it_and_is_not_replayed(cache, tmp_path):
+    run = tmp_path / "run"
+    cfg = _config(cache, run)
+    cfg["algorithm"].update(lr_actor=1e30, lr_critic=1e30)  # overflows in a few updates
+    with pytest.raises(RunDiverged) as caught:
+        train(cfg, log=_quiet)
+    record = json.loads((run / "diverged.json").read_text())
+    assert record == caught.value.record | {"losses": record["losses"]}  # nan as "nan" in JSON
+    assert record["target_updates"] == 20 and 0 < record["update"] <= 20
+    assert record["reason"].startswith(("non-finite loss", "parameter"))
+    assert not (run / "final.json").exists() and not (run / CHECKPOINT).exists()
+    # resuming reports the divergence (the same batches would diverge again): no training
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir() if p.is_file()}
+    with pytest.raises(RunDiverged, match="diverged at update"):
+        train({**cfg, "resume": True}, log=_quiet)
+    with pytest.raises(RunDiverged, match="diverged at update"):  # resume=false: the same
+        train(cfg, log=_quiet)
+    assert before == {p.name: p.stat().st_mtime_ns for p in run.iterdir() if p.is_file()}
+
+
+def test_a_run_that_diverges_after_a_checkpoint_keeps_it_and_may_stop_before(cache, tmp_path):
+    from torchrl_gofar.training import Trainer
+
+    run = tmp_path / "run"
+    cfg = {**_config(cache, run), "fast_path": False}  # the modules train: poison them directly
+    t = Trainer(cfg, log=_quiet)
+    t.start()
+    with pytest.raises(RunDiverged):
+        while True:
+            if t.update_count == 7:
+                with torch.no_grad():
+                    next(t.algorithm.parameters()).fill_(float("nan"))
+            t.record(t.stepper.update(t.stepper.sample(), t.update_count), 0.0)
+    t.close()
+    t._unlock()
+    record = json.loads((run / "diverged.json").read_text())
+    assert (record["update"], record["checkpoint_update"]) == (8, 5)
+    state = torch.load(run / CHECKPOINT, weights_only=True)
+    assert state["update"] == 5  # the last good checkpoint, finite
+    assert all(v.isfinite().all() for v in state["algorithm"]["modules"].values())
+    # asked to stop before the update it diverged at, it finishes from that checkpoint
+    short = {**cfg, "updates": 5, "resume": True}
+    assert train(short, log=_quiet)["updates"] == 5
+    assert not (run / "diverged.json").exists()
+
+
+def _poison_member(monkeypatch, member: int, at_update: int) -> None:
+    """Wrap the first stacked step so that ``member``'s weights turn NaN at ``at_update``."""
+    make = stacked_module.make_stacked_step
+    built = []
+
+    def make_poisoned(*args, **kwargs):
+        step, why = make(*args, **kwargs)
+        built.append(step)
+        if len(built) > 1:
+            return step, why  # the stack rebuilt without the diverged member: untouched
+        update = step.update
+
+        def poisoned(batch, k):
+            if k == at_update:
+                with torch.no_grad():
+                    for layers in step._stacked.values():
+                        for w, b in layers:
+                            w[member] = float("nan")
+                            if b is not None:
+                                b[member] = float("nan")
+            return update(batch, k)
+
+        step.update = poisoned
+        return step, why
+
+    monkeypatch.setattr(stacked_module, "make_stacked_step", make_poisoned)
+
+
+def test_a_diverging_member_leaves_the_stack_and_the_others_finish_as_alone(
+    cache, tmp_path, monkeypatch
+):
+    torch.set_num_threads(1)
+    cfg = _config(cache, tmp_path / "stk" / "seed0")
+    alone = {
+        s: train({**cfg, "seed": s, "run_dir": str(tmp_path / "sep" / f"seed{s}")}, log=_quiet)
+        for s in (0, 2)
+    }
+    _poison_member(monkeypatch, member=1, at_update=7)
+    lines = []
+    with pytest.raises(RunDiverged, match="1 of 3 stacked runs diverged") as caught:
+        train_stacked(cfg, [0, 1, 2], log=lambda *a: lines.append(" ".join(map(str, a))))
+    assert any("2 stacked member(s) go on" in line for line in lines)
+    finals = caught.value.finals
+    assert finals[1] is None and [finals[i]["seed"] for i in (0, 2)] == [0, 2]
+    record = json.loads((tmp_path / "stk" / "seed1" / "diverged.json").read_text())
+    assert record["seed"] == 1 and record["update"] == 8  # caught at the first log after 7
+    assert record["checkpoint_update"] == 5
+    assert not (tmp_path / "stk" / "seed1" / "final.json").exists()
+    for s in (0, 2):
+        sep = torch.load(tmp_path / "sep" / f"seed{s}" / CHECKPOINT, weights_only=True)
+        stk = torch.load(tmp_path / "stk" / f"seed{s}" / CHECKPOINT, weights_only=True)
+        for name, w in sep["algorithm"]["modules"].items():
+            if w.is_floating_point():  # float rounding of batched matmuls only (test_stacked.py)
+                v = stk["algorithm"]["modules"][name]
+                assert float((w - v).abs().max()) <= 1e-3 * float(w.abs().max().clamp_min(1e-6))
+        assert finals[s]["updates"] == alone[s]["updates"] == 20
+    # run again: the finished members are done, the diverged one is reported, none trains
+    with pytest.raises(RunDiverged, match="1 of 3"):
+        train_stacked({**cfg, "resume": True}, [0, 1, 2], log=_quiet)
+
+
+def _fake_run(root: Path, seed: int, *, success: float | None, diverged_at: int | None = None):
+    run = root / "FetchPush" / "wgcsl" / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(
+        f"algorithm: {{name: wgcsl}}\ntask: {{name: FetchPush}}\nseed: {seed}\nupdates: 100\n"
+    )
+    metrics = {"success_rate": success, "final_distance": 0.1, "discounted_return": 1.0}
+    if success is not None:
+        final = {"updates": 100, "metrics": {**metrics, **{f"{k}_std": 0 for k in metrics}}}
+        (run / "final.json").write_text(json.dumps(final))
+    if diverged_at is not None:
+        record = {"seed": seed, "update": diverged_at, "target_updates": 100, "reason": "x"}
+        (run / "diverged.json").write_text(json.dumps(record))
+    return run
+
+
+def test_reports_and_sweeps_treat_a_diverged_run_as_a_result(tmp_path):
+    root = tmp_path / "runs"
+    for seed, success in ((0, 0.5), (1, 0.7)):
+        _fake_run(root, seed, success=success)
+    bad = _fake_run(root, 2, success=None, diverged_at=40)
+    result = build_report(root, tmp_path / "report", plots=False, quiet=True)
+    cell = result.summary.cells[("FetchPush", "wgcsl")]["success_rate"]
+    assert cell.n == 2 and cell.mean == pytest.approx(0.6)  # the diverged seed is left out
+    assert result.summary.diverged == {("FetchPush", "wgcsl"): 1}
+    assert "0.60 ± 0.14 (2), 1 diverged" in result.markdown
+    assert "(2 finished, 0 unfinished, 1 diverged)" in result.markdown
+    assert any("diverged" in w and "update 40/100" in w for w in result.warnings)
+    assert not any("unfinished run" in w for w in result.warnings)
+    # the sweep counts it as done (not retried) for the same or a larger budget only
+    assert sweep.done(bad, ["updates=100"]) and not sweep.finished(bad, ["updates=100"])
+    assert not sweep.done(bad, ["updates=30"])  # would stop before the divergence
+    # its record travels with the committed summaries
+    written = export_run_summaries(root, tmp_path / "summaries", finished_only=True)
+    assert tmp_path / "summaries" / "FetchPush" / "wgcsl" / "seed2" / "diverged.json" in written
