@@ -12,11 +12,14 @@
 #   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL,
 #                   DDPG and AM (fp32: bf16 not checked for them), 3 seeds stacked per
 #                   process on the fast path
-#   STAGE=am_bf16   AM in bf16 on FetchPush, 3 seeds (summaries to docs/results/am_bf16_check):
+#   STAGE=bf16_checks  DDPG and AM (CHECK="ddpg am") in bf16 on FetchPush, 3 seeds, the
+#                   comparison's budget (summaries to docs/results/bf16_check_<algorithm>):
 #                   AM is the costliest baseline (5.6 GFLOP per update, 10 random actions;
-#                   5.4 updates/s fp32, 12.2 bf16 on the fast path, docs/performance.md); if it
-#                   matches the fp32 AM runs of the comparison on FetchPush, the other tasks'
-#                   AM runs may use bf16 (AM_PRECISION=bf16), saving ~3.5 core-hours per task
+#                   5.4 updates/s fp32, 12.2 bf16 on the fast path, docs/performance.md), DDPG
+#                   the next (21.6 vs 40.9 member-updates/s stacked); if a check matches that
+#                   method's fp32 runs of the comparison on FetchPush, its other tasks may train
+#                   in bf16 (AM_PRECISION=bf16, DDPG_PRECISION=bf16), saving ~3.8 (AM) and
+#                   ~0.7 (DDPG) core-hours per task
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
@@ -45,12 +48,15 @@ case "${STAGE:-gofar}" in
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
   baselines)
     $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true
-    $sweep --algorithms gcsl ddpg --tasks $TASKS $data --stack 3 -- $budget
+    $sweep --algorithms gcsl --tasks $TASKS $data --stack 3 -- $budget
+    $sweep --algorithms ddpg --tasks $TASKS $data --stack 3 -- $budget precision=${DDPG_PRECISION:-fp32}
     $sweep --algorithms am --tasks $TASKS $data --stack 3 -- $budget precision=${AM_PRECISION:-fp32} ;;
-  am_bf16)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/am_bf16_check \
-      --summaries docs/results/am_bf16_check --seeds 0 1 2 --jobs $JOBS --algorithms am --tasks FetchPush \
-      --dataset FetchPush=datasets/FetchPush-mix-1M --stack 3 -- $budget precision=bf16 ;;
+  bf16_checks)
+    for a in ${CHECK:-ddpg am}; do
+      python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/bf16_check_$a \
+        --summaries docs/results/bf16_check_$a --seeds 0 1 2 --jobs $JOBS --algorithms $a --tasks FetchPush \
+        --dataset FetchPush=datasets/FetchPush-mix-1M --stack 3 -- $budget precision=bf16
+    done ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
     $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
