@@ -152,11 +152,13 @@ def test_a_diverging_member_leaves_the_stack_and_the_others_finish_as_alone(
         train_stacked({**cfg, "resume": True}, [0, 1, 2], log=_quiet)
 
 
-def _fake_run(root: Path, seed: int, *, success: float | None, diverged_at: int | None = None):
-    run = root / "FetchPush" / "wgcsl" / f"seed{seed}"
+def _fake_run(
+    root: Path, seed: int, *, success: float | None, diverged_at: int | None = None, algo="wgcsl"
+):
+    run = root / "FetchPush" / algo / f"seed{seed}"
     run.mkdir(parents=True)
     (run / "config.yaml").write_text(
-        f"algorithm: {{name: wgcsl}}\ntask: {{name: FetchPush}}\nseed: {seed}\nupdates: 100\n"
+        f"algorithm: {{name: {algo}}}\ntask: {{name: FetchPush}}\nseed: {seed}\nupdates: 100\n"
     )
     metrics = {"success_rate": success, "final_distance": 0.1, "discounted_return": 1.0}
     if success is not None:
@@ -177,10 +179,18 @@ def test_reports_and_sweeps_treat_a_diverged_run_as_a_result(tmp_path):
     cell = result.summary.cells[("FetchPush", "wgcsl")]["success_rate"]
     assert cell.n == 2 and cell.mean == pytest.approx(0.6)  # the diverged seed is left out
     assert result.summary.diverged == {("FetchPush", "wgcsl"): 1}
-    assert "0.60 ± 0.14 (2), 1 diverged" in result.markdown
+    assert "0.60 ± 0.14 (2) +1 diverged" in result.markdown
     assert "(2 finished, 0 unfinished, 1 diverged)" in result.markdown
     assert any("diverged" in w and "update 40/100" in w for w in result.warnings)
     assert not any("unfinished run" in w for w in result.warnings)
+    # a method whose every run diverged keeps its column, with the count in place of a cell
+    all_bad = tmp_path / "all_bad"
+    for seed in (0, 1):
+        _fake_run(all_bad, seed, success=None, diverged_at=10 + seed)
+    _fake_run(all_bad, 0, success=0.5, algo="gcsl")
+    lost = build_report(all_bad, tmp_path / "r2", plots=False, quiet=True)
+    assert "wgcsl" in lost.summary.algorithms
+    assert "| FetchPush | " in lost.markdown and "— +2 diverged" in lost.markdown
     # the sweep counts it as done (not retried) for the same or a larger budget only
     assert sweep.done(bad, ["updates=100"]) and not sweep.finished(bad, ["updates=100"])
     assert not sweep.done(bad, ["updates=30"])  # would stop before the divergence

@@ -309,8 +309,9 @@ def summarize(
     }
     return Summary(
         metrics=metrics,
-        tasks=tuple(_order({t for t, _ in cells}, TASK_ORDER)),
-        algorithms=tuple(order_labels({a: algorithm_of[a] for _, a in cells})),
+        # a (task, label) whose every run diverged has no cell but still a place in the table
+        tasks=tuple(_order({t for t, _ in [*cells, *diverged]}, TASK_ORDER)),
+        algorithms=tuple(order_labels({a: algorithm_of[a] for _, a in [*cells, *diverged]})),
         cells=cells,
         runs=tuple(sorted(runs, key=_sort_key)),
         include_unfinished=include_unfinished,
@@ -356,7 +357,7 @@ def _markdown_table(
         row = []
         for a in algorithms:
             if (task, a) not in cells:
-                row.append(_MISSING)
+                row.append(_MISSING + (notes or {}).get((task, a), ""))
                 continue
             text = fmt(*cells[(task, a)]) + (" ⋆" if a == starred else "")
             text += (notes or {}).get((task, a), "")
@@ -569,7 +570,11 @@ def format_markdown(
         + (f", {n_lost} diverged" if n_lost else "")
         + "). Cells: mean ± sample std over seeds (number of seeds) of each run's final "
         "evaluation"
-        + (" (diverged runs are left out and counted beside the cell)" if n_lost else "")
+        + (
+            " (diverged runs are left out and counted beside the cell: +1 diverged)"
+            if n_lost
+            else ""
+        )
         + "; **bold** = best in the row (ties all bold); ⋆ = best cell significantly "
         f"above the second best (Welch's t-test, two-sided, p < {SIGNIFICANCE_LEVEL}); "
         f"{_MISSING} = no run. Average rank: per task, 1 = best (ties share the average "
@@ -599,7 +604,7 @@ def format_markdown(
             higher_is_better=HIGHER_IS_BETTER[metric],
             fmt=lambda mean, std, n, d=d: format_cell(mean, std, n, d),
             names=summary.display,
-            notes={k: f", {n} diverged" for k, n in summary.diverged.items()},
+            notes={k: f" +{n} diverged" for k, n in summary.diverged.items()},
         )
         lines.append("")
         if paper:
