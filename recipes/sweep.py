@@ -253,6 +253,11 @@ def main_ray(args, datasets: dict[str, str]) -> int:
         for trial, error in result.errors:
             print(f"  {trial}: {error}")
         return 1
+    lost = [r for r in result.rows if r["status"] == "diverged"]
+    if lost:
+        print("diverged trials (a non-finite loss stopped them; see diverged.json in their runs):")
+        for r in lost:
+            print(f"  {r['trial_dir']}")
     if result.unfinished:
         print(f"interrupted: {result.unfinished} trials unfinished; the same command continues")
         return 1

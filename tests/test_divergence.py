@@ -10,6 +10,7 @@ beside its cell.
 from __future__ import annotations
 
 import json
+import pickle
 import sys
 from pathlib import Path
 
@@ -53,6 +54,8 @@ def test_a_diverged_run_records_it_and_is_not_replayed(cache, tmp_path):
         train(cfg, log=_quiet)
     record = json.loads((run / "diverged.json").read_text())
     assert record == caught.value.record | {"losses": record["losses"]}  # nan as "nan" in JSON
+    copy = pickle.loads(pickle.dumps(caught.value))  # it crosses processes (Ray, sweeps)
+    assert str(copy) == str(caught.value) and copy.record.keys() == record.keys()
     assert record["target_updates"] == 20 and 0 < record["update"] <= 20
     assert record["reason"].startswith(("non-finite loss", "parameter"))
     assert not (run / "final.json").exists() and not (run / CHECKPOINT).exists()
@@ -197,3 +200,28 @@ def test_reports_and_sweeps_treat_a_diverged_run_as_a_result(tmp_path):
     # its record travels with the committed summaries
     written = export_run_summaries(root, tmp_path / "summaries", finished_only=True)
     assert tmp_path / "summaries" / "FetchPush" / "wgcsl" / "seed2" / "diverged.json" in written
+
+
+def test_a_diverged_ray_trial_is_a_result_not_an_error(tmp_path):
+    from types import SimpleNamespace
+
+    from torchrl_gofar.training.ray_results import trial_rows
+
+    def result(name, error):
+        config = {"task": "FetchPush", "algorithm": "gofar", "seeds": [0]}
+        path = str(tmp_path / name)
+        return SimpleNamespace(config=config, metrics={}, error=error, path=path)
+
+    diverged = RuntimeError(
+        "ray.exceptions.RayTaskError(RunDiverged): ... RunDiverged: runs/x: non-finite loss"
+    )
+    rows, errors = trial_rows(
+        [result("a", diverged), result("b", RuntimeError("Killed"))],
+        [],
+        budget=10,
+        storage=str(tmp_path),
+        uri=False,
+        per_trial=False,
+    )
+    assert [r["status"] for r in rows] == ["diverged", "error"]
+    assert errors == [("b", "Killed")]

@@ -33,7 +33,8 @@ class SweepResult:
         rows: one per trial: its parameters, status and last reported metrics, best first.
         best: the configurations (trials grouped over seeds), best first, with mean metrics.
         markdown: ``best`` as a Markdown table.
-        errors: ``(trial name, error)`` of the trials that failed for good.
+        errors: ``(trial name, error)`` of the trials that failed for good (a trial whose
+            run diverged is not one: its status is ``diverged``, see :func:`trial_rows`).
         unfinished: trials neither finished, stopped early nor failed (an interrupted
             experiment; the same call continues them).
     """
@@ -46,9 +47,17 @@ class SweepResult:
     unfinished: int = 0
 
 
+def _diverged(error: Any) -> bool:
+    # Tune wraps the trial's exception (a RayTaskError / TuneError holding its traceback)
+    return error is not None and "RunDiverged" in f"{type(error).__name__}: {error}"
+
+
 def _status(metrics: Mapping[str, Any], error: Any, budget: int) -> str:
     """finished, stopped early (the scheduler's decision: Tune marks that result done),
-    error, or unfinished (the experiment was interrupted: run it again to continue)."""
+    diverged (a non-finite loss stopped a run: a result, see ``RunDiverged``), error, or
+    unfinished (the experiment was interrupted: run it again to continue)."""
+    if _diverged(error):
+        return "diverged"
     if error is not None:
         return "error"
     if metrics.get("final"):
@@ -123,7 +132,9 @@ def trial_rows(
     per_trial: bool,
 ) -> tuple[list[dict[str, Any]], list[tuple[str, str]]]:
     """A row per trial of Tune's ``ResultGrid`` (parameters, status, last metrics, run and trial
-    directories), and ``(trial name, last error line)`` of the trials that failed for good."""
+    directories), and ``(trial name, last error line)`` of the trials that failed for good
+    (not those that diverged: their rows say ``diverged``, and their run directories hold
+    ``diverged.json``)."""
     rows, errors = [], []
     for r in results:
         params = r.config or {}
@@ -139,7 +150,7 @@ def trial_rows(
             row["run_dir"] = str(trial_run_dirs(root, params, trial_id)[0])
         row["trial_dir"] = r.path
         rows.append(row)
-        if r.error is not None:
+        if r.error is not None and not _diverged(r.error):
             lines = str(r.error).strip().splitlines() or [type(r.error).__name__]
             errors.append((Path(r.path).name, lines[-1]))
     return rows, errors

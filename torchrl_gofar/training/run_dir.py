@@ -69,6 +69,9 @@ class RunDiverged(RunError):
         super().__init__(message)
         self.record = dict(record)
 
+    def __reduce__(self):  # picklable (Ray, multiprocessing): both arguments, not just args
+        return type(self), (str(self), self.record)
+
 
 def write_diverged(run_dir: Path, record: Mapping[str, Any]) -> None:
     """Write ``diverged.json`` (atomically; non-finite floats as strings, valid JSON)."""
