@@ -350,3 +350,37 @@ def test_goal_statistics_of_the_normalisers():
     torch.testing.assert_close(everything.mean, torch.full((GOAL,), 6.25))
     with pytest.raises(ValueError, match="goals"):
         normalizers_from_dataset(data, goals="next")
+
+
+@pytest.mark.parametrize("name", ["gcsl", "wgcsl", "ddpg", "am", "gofar"])
+def test_every_method_of_the_comparison_starts_from_the_public_initialisation(name):
+    """``weights_init_`` of the public code (rl_modules/models.py) is applied to the actor and
+    critic of every agent: xavier-uniform weights (gain 1), zero biases; ``init: default``
+    keeps torch's."""
+    task = toy_task("InitToy", OBS, GOAL, ACT, 10)
+    obs_norm, goal_norm = _normalisers()
+    for init in ("xavier", "default"):
+        torch.manual_seed(0)
+        algo = build_algorithm(
+            name, task, (obs_norm, goal_norm), {"hidden": [64, 64], "init": init}
+        )
+        linears = [
+            m
+            for key in ("actor_network", "qvalue_network", "value_network")
+            if hasattr(algo.loss, key)
+            for m in getattr(algo.loss, key).modules()
+            if isinstance(m, torch.nn.Linear)
+        ]
+        assert len(linears) >= 3
+        for lin in linears:
+            lin = lin.requires_grad_(False)
+            fan_out, fan_in = lin.weight.shape
+            bound = (6 / (fan_in + fan_out)) ** 0.5  # xavier-uniform's
+            if init == "xavier":
+                assert bool((lin.bias == 0).all())
+                assert float(lin.weight.abs().max()) <= bound
+                # uniform on [-bound, bound] has std bound / sqrt(3)
+                assert abs(float(lin.weight.std()) / (bound / 3**0.5) - 1) < 0.1
+            else:  # torch's Kaiming-uniform(a=sqrt(5)): bound 1/sqrt(fan_in), biases non-zero
+                assert not bool((lin.bias == 0).all())
+                assert float(lin.weight.abs().max()) <= 1 / fan_in**0.5

@@ -130,6 +130,14 @@ def _assemble(
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
+def _init(params: Mapping[str, Any], *networks: nn.Module) -> None:
+    # "xavier": the public code's weights_init_ (rl_modules/models.py) on every actor and
+    # critic of every method; "default": torch's Kaiming-uniform
+    if params.get("init", "default") == "xavier":
+        for network in networks:
+            xavier_init_(network)
+
+
 def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
     from torchrl_gofar.objectives import (
         GoalDiscriminatorLoss,
@@ -145,9 +153,7 @@ def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
     variant = gofar_variant(params["variant"], **kwargs)
     actor, kw, dims = _nets(task, norms, params)
     value = make_value(*dims, **kw)
-    if params["init"] == "xavier":
-        xavier_init_(actor)
-        xavier_init_(value)
+    _init(params, actor, value)
     loss = GoFARLoss(
         actor,
         value,
@@ -190,6 +196,7 @@ def _build_gcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
     from torchrl_gofar.objectives import GCSLLoss
 
     actor, _, _ = _nets(task, norms, params, probabilistic=params["probabilistic"])
+    _init(params, actor)
     return _assemble(params, GCSLLoss(actor), actor, targets=False)
 
 
@@ -198,6 +205,7 @@ def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    _init(params, actor, qvalue)
     loss = WGCSLLoss(actor, qvalue, advantage=params["advantage"], max_weight=params["max_weight"])
     loss.make_value_estimator(gamma=params["gamma"])
     return _assemble(params, loss, actor, ("qvalue",))
@@ -208,6 +216,7 @@ def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgori
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    _init(params, actor, qvalue)
     chaining = bool(params["goal_chaining"])
     loss = ActionableModelLoss(
         actor,
@@ -226,6 +235,7 @@ def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
+    _init(params, actor, qvalue)
     loss = make_ddpg_her_loss(actor, qvalue, gamma=params["gamma"], action_l2=params["action_l2"])
     return _assemble(params, loss, actor, ("value",))
 

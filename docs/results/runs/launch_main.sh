@@ -52,11 +52,16 @@ case "${STAGE:-gofar}" in
     done ;;
   gofar)
     $sweep --algorithms gofar_paper --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
-  baselines)
-    $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true
-    $sweep --algorithms gcsl --tasks $TASKS $data --stack 3 -- $budget
-    $sweep --algorithms ddpg --tasks $TASKS $data --stack 3 -- $budget precision=${DDPG_PRECISION:-fp32}
-    $sweep --algorithms am --tasks $TASKS $data --stack 3 -- $budget precision=${AM_PRECISION:-fp32} ;;
+  baselines)  # BASELINES="wgcsl gcsl ddpg am" (default) or a subset, in this order
+    for a in ${BASELINES:-wgcsl gcsl ddpg am}; do
+      case $a in
+        wgcsl) $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
+        gcsl) $sweep --algorithms gcsl --tasks $TASKS $data --stack 3 -- $budget ;;
+        ddpg) $sweep --algorithms ddpg --tasks $TASKS $data --stack 3 -- $budget precision=${DDPG_PRECISION:-fp32} ;;
+        am) $sweep --algorithms am --tasks $TASKS $data --stack 3 -- $budget precision=${AM_PRECISION:-fp32} ;;
+        *) echo "unknown baseline $a" >&2; exit 2 ;;
+      esac
+    done ;;
   bf16_checks)
     for a in ${CHECK:-ddpg am}; do
       python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/bf16_check_$a \

@@ -1,6 +1,7 @@
 # ActionableModel (Chebotar et al. 2021) as in G.1: DDPG critic + conservative term eq. 59 + goal chaining
 name: am
 hidden: [256, 256, 256]    # shares DDPG's networks (G.2)
+init: xavier               # public code: xavier-uniform weights, zero biases, every actor and critic ("default": torch's)
 gamma: 0.98                # table 3
 lr_actor: 1.0e-3           # table 3 (AM/DDPG)
 lr_critic: 1.0e-3          # table 3 (AM/DDPG)

@@ -1,6 +1,7 @@
 # DDPG+HER offline (G.1 eq. 57-58): TorchRL's DDPGLoss, target clamped to [-1/(1-gamma), 0]
 name: ddpg
 hidden: [256, 256, 256]    # public HER code: 3x256 ReLU
+init: xavier               # public code: xavier-uniform weights, zero biases, every actor and critic ("default": torch's)
 gamma: 0.98                # table 3
 lr_actor: 1.0e-3           # table 3 (AM/DDPG)
 lr_critic: 1.0e-3          # table 3 (AM/DDPG)

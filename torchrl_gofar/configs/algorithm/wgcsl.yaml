@@ -1,6 +1,7 @@
 # WGCSL (Yang et al. 2022), G.1 eq. 61: gamma^offset * clip(exp(A)) weighted regression
 name: wgcsl
 hidden: [256, 256, 256]    # public code: 3x256 ReLU
+init: xavier               # public code: xavier-uniform weights, zero biases, every actor and critic ("default": torch's)
 gamma: 0.98                # table 3
 lr_actor: 5.0e-4           # table 3
 lr_critic: 5.0e-4          # table 3
