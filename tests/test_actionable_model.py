@@ -327,3 +327,47 @@ def test_chain_mdp_greedy_policy_reaches_goal():
                 td = TensorDict({"observation": eye[s], "desired_goal": eye[[GOAL_STATE]]}, [1])
                 s = _chain_step(s, actor(td)["action"])
             assert int(s) == GOAL_STATE, f"from state {start} the greedy policy ends in {int(s)}"
+
+
+def test_public_chaining_equals_the_public_codes_update_by_hand():
+    """``chain_target="public"`` (rl_modules/actionablemodel_agent.py): rows B//2.. get the
+    goals of that half shuffled, reward Q(s, a, g_c) from the online critic, the bootstrap on
+    the row's own next-state goal, and every term on g_c."""
+    loss, actor, qvalue = make_loss(chain_target="public")
+    data = make_batch()
+    del data["goal_source"]  # not read: the public chaining picks the second half
+    data["chain_index"] = torch.tensor([0, 1, 2, 5, 3, 4])
+    out = loss(data.clone())
+
+    g = data["desired_goal"]
+    g_c = g[data["chain_index"]]
+    assert torch.equal(g_c[3:], torch.stack([g[5], g[3], g[4]]))
+    q_lin = _linear(qvalue)
+    with torch.no_grad():
+        q_c = (
+            torch.cat([data["observation"], g_c, data["action"]], -1) @ q_lin.weight.T + q_lin.bias
+        )
+    expected = data.clone()
+    expected["desired_goal"] = g_c
+    rows = torch.arange(6).unsqueeze(-1) >= 3
+    expected["next", "reward"] = torch.where(rows, q_c, data["next", "reward"])
+    target, loss_q, loss_c, loss_a = by_hand(actor, qvalue, expected, chained=False)
+    torch.testing.assert_close(out["loss_qvalue"], loss_q)
+    torch.testing.assert_close(out["loss_conservative"], loss_c)
+    torch.testing.assert_close(out["loss_actor"], loss_a)
+    assert float(out["chain_fraction"]) == 0.5
+    # the next state's goal is the row's own: changing the shuffle moves only root-goal terms
+    assert torch.equal(
+        loss.public_chain(data)["next", "desired_goal"], data["next", "desired_goal"]
+    )
+    # drawn from the loss's generator (before the random actions) when not given
+    del data["chain_index"]
+    draws = []
+    for _ in range(2):
+        drawn, *_ = make_loss(chain_target="public", generator=torch.Generator().manual_seed(5))
+        draws.append(drawn.public_chain(data)["desired_goal"])
+    torch.testing.assert_close(draws[0], draws[1])
+    assert torch.equal(draws[0][:3], g[:3])
+    assert sorted(map(tuple, draws[0][3:].tolist())) == sorted(map(tuple, g[3:].tolist()))
+    with pytest.raises(ValueError, match="flat batch"):
+        loss(data.reshape(2, 3))

@@ -75,7 +75,8 @@ CASES = [
     ("wgcsl", {"advantage": "data"}),
     ("ddpg", {}),  # clamped TD target, actor through the frozen critic, action penalty
     ("gcsl", {}),  # the actor alone
-    ("am", {}),  # conservative term over random actions (FetchReach: goal chaining on)
+    ("am", {}),  # conservative term, FetchReach: goal chaining on, the public code's form
+    ("am", {"chain_target": "next_q"}),  # the paper's text: random dataset goals, Q'(s', g_c)
     ("am", {"goal_chaining": False, "num_random_actions": 3}),
 ]
 

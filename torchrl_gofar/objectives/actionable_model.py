@@ -42,7 +42,7 @@ from torchrl_gofar.objectives._common import (
 
 __all__ = ["ActionableModelLoss"]
 
-_CHAIN_TARGETS = ("next_q", "td")
+_CHAIN_TARGETS = ("next_q", "td", "public")
 
 
 class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
@@ -101,7 +101,18 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         chain_target (str): ``"next_q"`` (default): the chained target is the
             clamped target-network estimate :math:`\bar Q(s', \bar\pi(s', g), g)`
             (the reward and discount of the unreached random goal are not
-            used); ``"td"``: the ordinary TD target on the random goal.
+            used); ``"td"``: the ordinary TD target on the random goal;
+            ``"public"``: the public GoFAR code's chaining
+            (``rl_modules/actionablemodel_agent.py``), which does not read
+            ``goal_source``: the second half of the batch (rows ``B//2..B-1``)
+            gets the goals of those rows shuffled among them, :math:`g_c`, and
+            the target :math:`[Q(s, a, g_c) + \gamma \bar Q(s', \bar\pi(s', g), g)]`
+            with the online critic's :math:`Q(s, a, g_c)` (detached) in place of
+            the reward and the bootstrap on the row's own, unshuffled goal
+            :math:`g` (the public code's ``g_next``); the critic, conservative
+            and actor terms then see :math:`g_c`. The shuffle is drawn from
+            ``generator`` before the random actions, or read from
+            ``tensor_keys.chain_index`` when given.
         target_bounds (tuple, None or "auto"): clamp of every target.
             ``"auto"`` (default): :math:`[-1/(1-\gamma), 0]`, the range of
             returns of {-1, 0} rewards, from the estimator's gamma; ``None``:
@@ -181,6 +192,12 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
             random_action (NestedKey): optional ``[*B, N, action_dim]`` random
                 actions for the conservative term (sampled when absent).
                 Defaults to ``"random_action"``.
+            desired_goal (NestedKey): the goal the networks read, shuffled by
+                ``chain_target="public"``. Defaults to ``"desired_goal"``.
+            chain_index (NestedKey): optional int64 ``[B]``: the row whose goal
+                each row trains on with ``chain_target="public"`` (itself in the
+                first half, a permutation of the second half there; drawn when
+                absent). Defaults to ``"chain_index"``.
             priority (NestedKey): where the TD error is written for
                 prioritized replay. Defaults to ``"td_error"``.
         """
@@ -188,6 +205,8 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         state_action_value: NestedKey = "state_action_value"
         goal_source: NestedKey = "goal_source"
         random_action: NestedKey = "random_action"
+        desired_goal: NestedKey = "desired_goal"
+        chain_index: NestedKey = "chain_index"
         priority: NestedKey = "td_error"
 
     tensor_keys: _AcceptedKeys
@@ -284,7 +303,7 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
             *obs_keys,
             *[join_key("next", key) for key in obs_keys],
         ]
-        if self.goal_chaining:
+        if self.goal_chaining and self.chain_target != "public":
             keys.append(self.tensor_keys.goal_source)
         self._in_keys = list(dict.fromkeys(flat_key(k) for k in keys))
 
@@ -311,8 +330,48 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         """``[*B, 1]`` bool: rows given the chained target (``None`` without goal chaining)."""
         if not self.goal_chaining:
             return None
+        if self.chain_target == "public":  # the second half of the (flat) batch
+            rows = torch.arange(tensordict.numel(), device=tensordict.device)
+            return (rows >= tensordict.numel() // 2).reshape(*tensordict.batch_size, 1)
         source = tensordict.get(self.tensor_keys.goal_source)
         return (source == RANDOM_GOAL_SOURCE).reshape(*tensordict.batch_size, 1)
+
+    def chain_index(self, tensordict: TensorDictBase) -> Tensor:
+        """``[B]``: the row whose goal each row gets (given, or drawn: the first half keeps
+        its own, the second half a random permutation of that half's)."""
+        given = tensordict.get(self.tensor_keys.chain_index, None)
+        if given is not None:
+            return given
+        n = tensordict.numel()
+        perm = torch.randperm(n - n // 2, generator=self.generator)
+        return torch.cat([torch.arange(n // 2), perm + n // 2]).to(tensordict.device)
+
+    @torch.no_grad()
+    def public_chain(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The batch as the public code's goal chaining trains on it (``chain_target="public"``).
+
+        A shallow copy: the second half's goals shuffled among those rows, and
+        their reward replaced by the online critic's ``Q(s, a, g_c)``; the next
+        state's goal stays the row's own.
+        """
+        if tensordict.batch_dims != 1:
+            raise ValueError(
+                "chain_target='public' chains the second half of a flat batch; got batch size "
+                f"{tuple(tensordict.batch_size)}."
+            )
+        n, half = tensordict.numel(), tensordict.numel() // 2
+        index = self.chain_index(tensordict).to(tensordict.device)
+        goal = tensordict.get(self.tensor_keys.desired_goal)
+        chained = goal[index]
+        out = tensordict.clone(False)
+        out.set(self.tensor_keys.desired_goal, chained)
+        q = self._q(out, out.get(self.tensor_keys.action), self.qvalue_network_params)
+        next_td = out.get("next").clone(False)
+        reward = next_td.get(self.tensor_keys.reward)
+        rows = (torch.arange(n, device=reward.device) >= half).reshape(n, *[1] * (reward.ndim - 1))
+        next_td.set(self.tensor_keys.reward, torch.where(rows, q.to(reward.dtype), reward))
+        out.set("next", next_td)
+        return out
 
     @torch.no_grad()
     def target_value(self, tensordict: TensorDictBase) -> Tensor:
@@ -391,8 +450,11 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_qvalue``, ``loss_conservative``, ``loss_actor`` and diagnostics."""
         self._check_keys(tensordict)
-        loss_q, loss_cons, metadata = self.qvalue_loss(tensordict)
-        loss_actor = self.actor_loss(tensordict)
+        batch = tensordict
+        if self.goal_chaining and self.chain_target == "public":
+            batch = self.public_chain(tensordict)
+        loss_q, loss_cons, metadata = self.qvalue_loss(batch)
+        loss_actor = self.actor_loss(batch)
         td_error = metadata.pop("td_error")
         tensordict.set(
             self.tensor_keys.priority, td_error.reshape(tensordict.batch_size), inplace=True

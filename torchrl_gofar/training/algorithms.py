@@ -218,15 +218,21 @@ def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgori
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
     _init(params, actor, qvalue)
     chaining = bool(params["goal_chaining"])
+    chain_target = params.get("chain_target", "next_q")
     loss = ActionableModelLoss(
         actor,
         qvalue,
         num_random_actions=params["num_random_actions"],
         conservative_coeff=params["conservative_coeff"],
         goal_chaining=chaining,
+        chain_target=chain_target,
     )
     loss.make_value_estimator(gamma=params["gamma"])
-    relabel = relabel_options(params["relabel_ratio"], goal_chaining=chaining)
+    # the public chaining shuffles the batch's own goals (plain "future" relabelling); the
+    # paper's text draws random dataset goals for half of the relabelled rows
+    relabel = relabel_options(
+        params["relabel_ratio"], goal_chaining=chaining and chain_target != "public"
+    )
     return _assemble(params, loss, actor, ("qvalue",), relabel=relabel)
 
 

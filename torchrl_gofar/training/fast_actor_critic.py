@@ -286,28 +286,49 @@ class FastAMStep(_FastActorCriticStep):
         if loss.generator is not None:
             raise Unsupported("a loss with its own random-action generator is not covered")
 
-    def _draws(self, batch: FastBatch) -> tuple[Tensor]:
-        # ActionableModelLoss.random_actions: U(low, high), [B, N, action_dim], after the batch
+    def _public_chaining(self) -> bool:
+        return self.loss.goal_chaining and self.loss.chain_target == "public"
+
+    def _draws(self, batch: FastBatch) -> tuple[Tensor, ...]:
+        # as ActionableModelLoss.forward, after the batch: the public chaining's shuffle of the
+        # second half (ActionableModelLoss.chain_index), then the random actions U(low, high),
+        # [B, N, action_dim] (ActionableModelLoss.random_actions)
         loss, action = self.loss, batch.action
-        shape = (action.shape[-2], loss.num_random_actions, action.shape[-1])
-        u = [
-            torch.rand(shape, device=action.device, dtype=action.dtype, generator=g)
-            for g in self.generators
-        ]
-        u = u[0] if self.members is None else torch.stack(u)
+        n = action.shape[-2]
+        perms = []
+        u = []
+        for g in self.generators:
+            if self._public_chaining():
+                perm = torch.randperm(n - n // 2, generator=g) + n // 2
+                perms.append(torch.cat([torch.arange(n // 2), perm]).to(action.device))
+            shape = (n, loss.num_random_actions, action.shape[-1])
+            u.append(torch.rand(shape, device=action.device, dtype=action.dtype, generator=g))
+        stack = (lambda xs: xs[0]) if self.members is None else torch.stack
         low = loss.action_low.to(device=action.device, dtype=action.dtype)
         high = loss.action_high.to(device=action.device, dtype=action.dtype)
-        return (low + (high - low) * u,)
+        random_actions = low + (high - low) * stack(u)
+        return (random_actions, stack(perms)) if perms else (random_actions,)
 
     def _main_losses(
-        self, b: FastBatch, random_actions: Tensor
+        self, b: FastBatch, random_actions: Tensor, chain_index: Tensor | None = None
     ) -> tuple[Tensor, list[dict[str, Tensor]]]:
         from torchrl_gofar.goal_sources import RANDOM_GOAL_SOURCE
         from torchrl_gofar.objectives._common import clamp_target
 
         loss = self.loss
         n, num = b.observation.shape[-2], random_actions.shape[-2]
-        chain = (b.goal_source == RANDOM_GOAL_SOURCE).unsqueeze(-1) if loss.goal_chaining else None
+        chain = None
+        goal = b.goal  # the goal the critic, conservative and actor terms see
+        reward = b.reward
+        if chain_index is not None:  # the public code's chaining: the 2nd half's goals shuffled
+            index = chain_index.unsqueeze(-1).expand(*chain_index.shape, goal.shape[-1])
+            goal = goal.gather(-2, index)
+            chain = (torch.arange(n, device=goal.device) >= n // 2).unsqueeze(-1)
+            with torch.no_grad(), self._autocast():
+                q_chain = self.critic(b.observation, goal, b.action).float()
+            reward = torch.where(chain, q_chain, b.reward)  # Q(s, a, g_c) as the reward
+        elif loss.goal_chaining:
+            chain = (b.goal_source == RANDOM_GOAL_SOURCE).unsqueeze(-1)
         frozen = self._frozen_critic()
         lead = b.observation.shape[:-2]
 
@@ -315,15 +336,17 @@ class FastAMStep(_FastActorCriticStep):
             return x.unsqueeze(-2).expand(*lead, n, num, x.shape[-1]).reshape(*lead, n * num, -1)
 
         with self._autocast():
-            target, next_q = self._bootstrap(b)
-            q = self.critic(b.observation, b.goal, b.action).float()
+            target, next_q = self._bootstrap(b)  # the next state keeps the row's own goal
+            if chain_index is not None:
+                target = reward + self.gamma * b.not_terminated * next_q
+            q = self.critic(b.observation, goal, b.action).float()
             q_rand = self.critic(
                 per_action(b.observation),
-                per_action(b.goal),
+                per_action(goal),
                 random_actions.reshape(*lead, n * num, -1),
             ).float()
-            pred = self.actor(b.observation, b.goal).float()
-            q_pi = self.critic(b.observation, b.goal, pred, chain=frozen).float()
+            pred = self.actor(b.observation, goal).float()
+            q_pi = self.critic(b.observation, goal, pred, chain=frozen).float()
         if chain is not None and loss.chain_target == "next_q":
             target = torch.where(chain, next_q, target)
         target = clamp_target(target, loss.target_bounds, self.gamma)
@@ -335,9 +358,9 @@ class FastAMStep(_FastActorCriticStep):
         conservative = per_state.mean(-1)
         loss_conservative = loss.conservative_coeff * conservative
         loss_actor = (-q_pi.squeeze(-1)).mean(-1)
-        chain_fraction = (
-            torch.zeros_like(loss_actor) if chain is None else chain.float().squeeze(-1).mean(-1)
-        )
+        chain_fraction = torch.zeros_like(loss_actor)
+        if chain is not None:  # [.., B, 1]; the public chaining's is the same for every member
+            chain_fraction = chain_fraction + chain.float().squeeze(-1).mean(-1)
         stats = self._per_member(
             {
                 "loss_qvalue": loss_qvalue.detach(),

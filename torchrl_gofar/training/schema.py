@@ -138,6 +138,7 @@ ALGORITHM_RULES: dict[str, Callable[[Any], str | None]] = {
     "divergence": _divergence,
     "delay_value": _flag,
     "goal_chaining": Choice((True, False, None)),  # null: the task's (G.1)
+    "chain_target": Choice(("public", "next_q", "td")),
     "probabilistic": _flag,
     "discriminator_normalized": _flag,
     "init": Choice(("xavier", "default")),
