@@ -125,21 +125,22 @@ def test_train_cli_rejects_a_dataset_of_another_task(tmp_path):
 def test_sweep_runs_in_parallel_and_skips_finished_runs(cache, tmp_path):
     root = tmp_path / "sweep"
     overrides = [o for o in tiny_overrides(cache, root) if not o.startswith("run_dir")]
-    args = [str(RECIPES / "sweep.py"), "--algorithms", "gcsl", "wgcsl", "--seeds", "0", "1"]
+    # two runs on two jobs (the CI's budget: each is a train.py process)
+    args = [str(RECIPES / "sweep.py"), "--algorithms", "gcsl", "--seeds", "0", "1"]
     args += ["--root", str(root), "--jobs", "2", "--", *overrides]
     done = _run(args)
     assert done.returncode == 0, done.stdout + done.stderr
     finals = sorted(root.glob("FetchReach/*/seed*/final.json"))
-    assert len(finals) == 4
+    assert len(finals) == 2
     again = _run(args)
-    assert again.returncode == 0 and "4 runs, 4 already finished" in again.stdout
+    assert again.returncode == 0 and "2 runs, 2 already finished" in again.stdout
     bad = _run([*args[: -len(overrides)], "seed=3"])
     assert bad.returncode != 0 and "set by the sweep" in bad.stderr
     # asking for more updates extends the finished runs (train.py resume=true)
     more = _run(
         [*args[: -len(overrides)], *[o for o in overrides if o != "updates=4"], "updates=6"]
     )
-    assert more.returncode == 0 and "4 runs, 0 already finished" in more.stdout, more.stdout
+    assert more.returncode == 0 and "2 runs, 0 already finished" in more.stdout, more.stdout
     assert {json.loads(f.read_text())["updates"] for f in finals} == {6}
 
 

@@ -31,7 +31,8 @@ Unfinished runs (no ``final.json``) appear in the curves only, unless
 
 The parts: :mod:`~torchrl_gofar.training.runs` (loading and labelling runs),
 :mod:`~torchrl_gofar.training.report_tables` (statistics, ranks, Markdown,
-CSV), :mod:`~torchrl_gofar.training.report_plots` (figures); their names are
+CSV), :mod:`~torchrl_gofar.training.report_runs` (warnings and the runs
+table), :mod:`~torchrl_gofar.training.report_plots` (figures); their names are
 importable from here too.
 
 From the command line: ``python recipes/report.py RUNS_ROOT``.

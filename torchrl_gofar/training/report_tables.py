@@ -31,6 +31,12 @@ from torchrl_gofar.training.paper_results import (
     paper_column,
     paper_tables_for,
 )
+from torchrl_gofar.training.report_runs import (
+    _MISSING,
+    _dataset_warnings,
+    _runs_section,
+    _unfinished_warnings,
+)
 from torchrl_gofar.training.runs import (
     TASK_ORDER,
     Run,
@@ -73,7 +79,6 @@ METRIC_TITLES: dict[str, str] = {
 DISPLAY_NAMES: dict[str, str] = {name: spec.display for name, spec in ALGORITHMS.items()}
 
 _TIE_TOL = 1e-12
-_MISSING = "—"
 
 
 # ---------------------------------------------------------------------------
@@ -223,46 +228,6 @@ class Summary:
 
 def _std(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
-
-
-def _unfinished_warnings(runs: Sequence[Run], include_unfinished: bool) -> list[str]:
-    warnings = []
-    unfinished = [r for r in runs if not r.finished and r.diverged is None]
-    if unfinished:
-        how = "tables use their last evaluation" if include_unfinished else "curves only"
-        listed = ", ".join(
-            f"{r.name} (update {r.updates or 0}/{r.target_updates})" for r in unfinished
-        )
-        warnings.append(f"{len(unfinished)} unfinished run(s) without final.json ({how}): {listed}")
-    lost = [r for r in runs if r.diverged is not None]
-    if lost:
-        listed = "; ".join(f"{r.name} ({_diverged_at(r)})" for r in lost)
-        warnings.append(
-            f"{len(lost)} run(s) diverged (a non-finite loss or weight stopped them; left out "
-            f"of the tables, counted in their cells, curves up to the divergence): {listed}"
-        )
-    return warnings
-
-
-def _diverged_at(run: Run) -> str:
-    d = run.diverged or {}
-    return f"update {d.get('update', '?')}/{run.target_updates}: {d.get('reason', '?')}"
-
-
-def _dataset_warnings(runs: Sequence[Run]) -> list[str]:
-    warnings = []
-    for (task, label), group in group_runs(runs).items():
-        shas = {r.dataset_sha256 for r in group} - {None}
-        if len(shas) > 1:
-            warnings.append(
-                f"{task} / {label}: seeds used different datasets "
-                f"({', '.join(sorted(s[:12] for s in shas))})"
-            )
-    for task in _order({r.task for r in runs}, TASK_ORDER):
-        shas = {r.dataset_sha256 for r in runs if r.task == task} - {None}
-        if len(shas) > 1:
-            warnings.append(f"{task}: the algorithms were not all trained on the same dataset")
-    return warnings
 
 
 def summarize(
@@ -520,37 +485,6 @@ def _paper_sections(summary: Summary, metric: str, her_noted: bool) -> tuple[lis
         her_noted = her_noted or any("HER relabelling" in line for line in section)
         lines += section
     return lines, her_noted
-
-
-def _runs_section(summary: Summary) -> list[str]:
-    lines = [
-        "## Runs",
-        "",
-        "| Task | Algorithm | Seeds | Unfinished | Diverged | Updates | Dataset sha256 "
-        "| Same dataset |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for (task, label), group in group_runs(summary.runs).items():
-        finished = [r for r in group if r.finished]
-        unfinished = [r for r in group if not r.finished and r.diverged is None]
-        lost = [r for r in group if r.diverged is not None]
-        shas = sorted({r.dataset_sha256 for r in group} - {None})
-        same = "?" if not shas else ("yes" if len(shas) == 1 else "**no**")
-        updates = sorted({r.updates for r in finished if r.updates is not None})
-        cols = [
-            task,
-            summary.display(label),
-            ", ".join(str(r.seed) for r in group),
-            ", ".join(f"{r.seed} ({r.updates or 0}/{r.target_updates})" for r in unfinished)
-            or _MISSING,
-            ", ".join(f"{r.seed} (update {(r.diverged or {}).get('update', '?')})" for r in lost)
-            or _MISSING,
-            ", ".join(str(u) for u in updates) or _MISSING,
-            ", ".join(f"`{s[:12]}`" for s in shas) or "?",
-            same,
-        ]
-        lines.append("| " + " | ".join(cols) + " |")
-    return lines
 
 
 def format_markdown(
