@@ -45,6 +45,14 @@ __all__ = ["ActionableModelLoss"]
 _CHAIN_TARGETS = ("next_q", "td", "public")
 
 
+def public_chain_index(n: int, generator: torch.Generator | None = None) -> Tensor:
+    """``[n]``: the row whose goal each row of a batch of ``n`` trains on under the public
+    code's chaining: rows ``< n//2`` their own, the rest a random permutation of that half
+    (one ``randperm`` from ``generator``; the loss and the trainer's fast path share it)."""
+    perm = torch.randperm(n - n // 2, generator=generator) + n // 2
+    return torch.cat([torch.arange(n // 2), perm])
+
+
 class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
     r"""TorchRL implementation of the ActionableModel baseline of the GoFAR paper.
 
@@ -342,9 +350,7 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         given = tensordict.get(self.tensor_keys.chain_index, None)
         if given is not None:
             return given
-        n = tensordict.numel()
-        perm = torch.randperm(n - n // 2, generator=self.generator)
-        return torch.cat([torch.arange(n // 2), perm + n // 2]).to(tensordict.device)
+        return public_chain_index(tensordict.numel(), self.generator).to(tensordict.device)
 
     @torch.no_grad()
     def public_chain(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -359,16 +365,14 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
                 "chain_target='public' chains the second half of a flat batch; got batch size "
                 f"{tuple(tensordict.batch_size)}."
             )
-        n, half = tensordict.numel(), tensordict.numel() // 2
         index = self.chain_index(tensordict).to(tensordict.device)
         goal = tensordict.get(self.tensor_keys.desired_goal)
-        chained = goal[index]
         out = tensordict.clone(False)
-        out.set(self.tensor_keys.desired_goal, chained)
+        out.set(self.tensor_keys.desired_goal, goal[index])
         q = self._q(out, out.get(self.tensor_keys.action), self.qvalue_network_params)
         next_td = out.get("next").clone(False)
         reward = next_td.get(self.tensor_keys.reward)
-        rows = (torch.arange(n, device=reward.device) >= half).reshape(n, *[1] * (reward.ndim - 1))
+        rows = self.chain_mask(tensordict).reshape(reward.shape[0], *[1] * (reward.ndim - 1))
         next_td.set(self.tensor_keys.reward, torch.where(rows, q.to(reward.dtype), reward))
         out.set("next", next_td)
         return out

@@ -290,6 +290,8 @@ class FastAMStep(_FastActorCriticStep):
         return self.loss.goal_chaining and self.loss.chain_target == "public"
 
     def _draws(self, batch: FastBatch) -> tuple[Tensor, ...]:
+        from torchrl_gofar.objectives.actionable_model import public_chain_index
+
         # as ActionableModelLoss.forward, after the batch: the public chaining's shuffle of the
         # second half (ActionableModelLoss.chain_index), then the random actions U(low, high),
         # [B, N, action_dim] (ActionableModelLoss.random_actions)
@@ -299,8 +301,7 @@ class FastAMStep(_FastActorCriticStep):
         u = []
         for g in self.generators:
             if self._public_chaining():
-                perm = torch.randperm(n - n // 2, generator=g) + n // 2
-                perms.append(torch.cat([torch.arange(n // 2), perm]).to(action.device))
+                perms.append(public_chain_index(n, g).to(action.device))
             shape = (n, loss.num_random_actions, action.shape[-1])
             u.append(torch.rand(shape, device=action.device, dtype=action.dtype, generator=g))
         stack = (lambda xs: xs[0]) if self.members is None else torch.stack
@@ -319,14 +320,10 @@ class FastAMStep(_FastActorCriticStep):
         n, num = b.observation.shape[-2], random_actions.shape[-2]
         chain = None
         goal = b.goal  # the goal the critic, conservative and actor terms see
-        reward = b.reward
         if chain_index is not None:  # the public code's chaining: the 2nd half's goals shuffled
             index = chain_index.unsqueeze(-1).expand(*chain_index.shape, goal.shape[-1])
             goal = goal.gather(-2, index)
             chain = (torch.arange(n, device=goal.device) >= n // 2).unsqueeze(-1)
-            with torch.no_grad(), self._autocast():
-                q_chain = self.critic(b.observation, goal, b.action).float()
-            reward = torch.where(chain, q_chain, b.reward)  # Q(s, a, g_c) as the reward
         elif loss.goal_chaining:
             chain = (b.goal_source == RANDOM_GOAL_SOURCE).unsqueeze(-1)
         frozen = self._frozen_critic()
@@ -337,9 +334,10 @@ class FastAMStep(_FastActorCriticStep):
 
         with self._autocast():
             target, next_q = self._bootstrap(b)  # the next state keeps the row's own goal
-            if chain_index is not None:
-                target = reward + self.gamma * b.not_terminated * next_q
             q = self.critic(b.observation, goal, b.action).float()
+            if chain_index is not None:  # Q(s, a, g_c), detached, as the chained rows' reward
+                reward = torch.where(chain, q.detach(), b.reward)
+                target = reward + self.gamma * b.not_terminated * next_q
             q_rand = self.critic(
                 per_action(b.observation),
                 per_action(goal),
