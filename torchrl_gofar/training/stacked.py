@@ -108,7 +108,7 @@ def train_stacked(
             active.append(member)
     while active:
         # a member that diverges leaves the stack; the others go on in a stack rebuilt from
-        # their synced weights, Adam states and RNG streams (tests/test_stacked.py)
+        # their synced weights, Adam states and RNG streams (tests/test_divergence.py)
         active, lost = _train_stack(active, members, finals, cfg, log)
         diverged += lost
     if diverged:
