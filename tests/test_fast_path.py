@@ -71,8 +71,8 @@ CASES = [
     ("gofar_her", {}),  # relabelled goals
     ("gofar_kl", {}),  # normalised KL dual, clipped weights
     ("gofar_kl", {"divergence": "kl_public"}),  # the public code's unstable form
-    ("wgcsl", {}),  # critic + actor and both targets, "policy" advantage, offset weights
-    ("wgcsl", {"advantage": "data"}),
+    ("wgcsl", {}),  # critic + actor and both targets, "data" advantage Q(s, a), offset weights
+    ("wgcsl", {"advantage": "policy"}),  # the public code's later fix, Q(s, pi(s))
     ("ddpg", {}),  # clamped TD target, actor through the frozen critic, action penalty
     ("gcsl", {}),  # the actor alone
     ("am", {}),  # conservative term, FetchReach: goal chaining on, the public code's form

@@ -20,10 +20,12 @@
 #                   method's fp32 runs of the comparison on FetchPush, its other tasks may train
 #                   in bf16 (AM_PRECISION=bf16, DDPG_PRECISION=bf16), saving ~3.8 (AM) and
 #                   ~0.7 (DDPG) core-hours per task
-#   STAGE=wgcsl_data WGCSL with the advantage the paper's numbers used (G.1: Q(s_t, a_t);
-#                   the public code, and our default, use Q(s_t, pi(s_t))), on $TASKS
-#                   (default FetchPush), 3 seeds, bf16 + compile, summaries to
-#                   docs/results/wgcsl_data: does the form explain a gap to the paper's WGCSL?
+#   STAGE=wgcsl_policy WGCSL with the public code's later advantage form (Q(s_t, pi(s_t));
+#                   the comparison, like the paper's numbers, uses G.1's Q(s_t, a_t), the
+#                   wgcsl.yaml default), on $TASKS (default FetchPush FetchPickAndPlace),
+#                   3 seeds, bf16 + compile, root runs/wgcsl_policy, summaries to
+#                   docs/results/wgcsl_policy_advantage (evidence: the form explains WGCSL's
+#                   FetchPush gap to the paper)
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
@@ -31,7 +33,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.." && . .venv/bin/activate
 JOBS=${JOBS:-$(nproc)}
 default_tasks="FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"
-[ "${STAGE:-}" = wgcsl_data ] && default_tasks=FetchPush
+[ "${STAGE:-}" = wgcsl_policy ] && default_tasks="FetchPush FetchPickAndPlace"
 TASKS=${TASKS:-$default_tasks}
 data=""  # the G.3 datasets of the tasks in $TASKS: 1M random, or 100k expert + 900k random
 for t in $TASKS; do
@@ -68,10 +70,10 @@ case "${STAGE:-gofar}" in
         --summaries docs/results/bf16_check_$a --seeds 0 1 2 --jobs $JOBS --algorithms $a --tasks FetchPush \
         --dataset FetchPush=datasets/FetchPush-mix-1M --stack 3 -- $budget precision=bf16
     done ;;
-  wgcsl_data)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/wgcsl_data \
-      --summaries docs/results/wgcsl_data --seeds 0 1 2 --jobs $JOBS --algorithms wgcsl --tasks $TASKS \
-      $data --stack 3 -- $budget precision=bf16 compile=true algorithm.advantage=data ;;
+  wgcsl_policy)
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/wgcsl_policy \
+      --summaries docs/results/wgcsl_policy_advantage --seeds 0 1 2 --jobs $JOBS --algorithms wgcsl --tasks $TASKS \
+      $data --stack 3 -- $budget precision=bf16 compile=true algorithm.advantage=policy ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
     $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \

@@ -8,7 +8,7 @@ algorithm:
   lr_actor: 0.0005
   lr_critic: 0.0005
   relabel_ratio: 1.0
-  advantage: policy
+  advantage: data
   max_weight: 10.0
   tau: 0.05
   target_update_every: 20
