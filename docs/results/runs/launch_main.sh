@@ -83,4 +83,5 @@ case "${STAGE:-gofar}" in
       --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
       --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public ;;
   *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
-esac
+esac; exit  # on the same line: bash parses it with the case, so editing this file
+# while a stage runs cannot make the running copy read shifted bytes after the stage ends
