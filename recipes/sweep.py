@@ -10,7 +10,9 @@ Every run is ``python recipes/train.py`` with ``run_dir=<root>/<task>/<algorithm
 and ``resume=true``, so running the same command again skips finished runs and
 continues interrupted ones from their last checkpoint (``--summaries DIR`` copies
 each finished process's small files, config, evaluations and logs, to DIR for
-committing: ``python recipes/report.py DIR`` then works from them). Arguments after ``--``
+committing: ``python recipes/report.py DIR`` then works from them; a run missing from
+the root whose summary there is finished is skipped, as in a fresh checkout). Arguments
+after ``--``
 are Hydra overrides passed to every run. ``--jobs`` processes run at once
 (default: one per CPU core, each with ``cores / jobs`` torch threads). Each
 run's output goes to ``<run_dir>/stdout.log``. Runs are ordered seed-major so
@@ -144,6 +146,28 @@ def diverged(run_dir: Path, overrides: list[str]) -> dict | None:
 
 def done(run_dir: Path, overrides: list[str]) -> bool:
     return finished(run_dir, overrides) or diverged(run_dir, overrides) is not None
+
+
+def summary_of(run_dir: Path, root: str, summaries: str | None) -> Path | None:
+    """Where ``--summaries`` keeps ``run_dir``'s small files (same layout under the root)."""
+    if not summaries:
+        return None
+    try:
+        return Path(summaries) / run_dir.relative_to(root)
+    except ValueError:
+        return None
+
+
+def finished_in_summaries(run_dir: Path, overrides: list[str], root: str, summaries) -> bool:
+    """A run absent from the root whose committed summary holds its ``final.json`` at the
+    requested updates is finished: a fresh checkout (runs/ is not committed) skips it
+    instead of training it again, and never exports a partial copy over the summary."""
+    summary = summary_of(run_dir, root, summaries)
+    return (
+        summary is not None
+        and not (run_dir / "final.json").exists()
+        and finished(summary, overrides)
+    )
 
 
 def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
@@ -368,8 +392,14 @@ def main(argv: list[str] | None = None) -> int:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    todo = [(d, c) for d, c in runs if not all(done(m, overrides) for m in d)]
+    in_summaries = [
+        m for d, _ in runs for m in d
+        if finished_in_summaries(m, overrides, args.root, args.summaries)
+    ]  # fmt: skip
+    todo = [(d, c) for d, c in runs if not all(done(m, overrides) or m in in_summaries for m in d)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
+    if in_summaries:
+        print(f"{len(in_summaries)} of them finished in the summaries under {args.summaries}")
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool, tqdm(total=len(todo), unit="run") as bar:
         futures = {pool.submit(run_one, d, c): d for d, c in todo}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -173,6 +174,11 @@ def test_sweep_stacks_seeds_in_one_process(cache, tmp_path):
     ).read_bytes()
     again = _run(args)
     assert again.returncode == 0 and "1 runs, 1 already finished" in again.stdout
+    # a fresh checkout has the committed summaries but no runs/: nothing is trained again
+    shutil.rmtree(root)
+    fresh = _run(args)
+    assert fresh.returncode == 0 and "1 runs, 1 already finished" in fresh.stdout, fresh.stdout
+    assert "2 of them finished in the summaries" in fresh.stdout and not root.exists()
 
 
 def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):

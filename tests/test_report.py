@@ -308,6 +308,14 @@ def test_exported_summaries_give_the_same_report(runs_root, tmp_path):
     assert [p.relative_to(dest).as_posix() for p in export_run_summaries(runs_root, dest)] == [
         "FetchPush/wgcsl/seed2/final.json"
     ]
+    # a finished run trained again from scratch (e.g. in a fresh checkout): its unfinished
+    # copy never replaces the finished summary
+    again = runs_root / "FetchReach/gofar/seed0"
+    (again / "final.json").unlink()
+    (again / "eval.csv").write_text("update\n")
+    committed = (dest / "FetchReach/gofar/seed0/eval.csv").read_bytes()
+    assert export_run_summaries(runs_root, dest) == []
+    assert (dest / "FetchReach/gofar/seed0/eval.csv").read_bytes() == committed
     with pytest.raises(ValueError, match="inside a run directory"):
         export_run_summaries(runs_root, run / "copy")
     with pytest.raises(FileNotFoundError):

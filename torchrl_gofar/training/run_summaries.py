@@ -69,7 +69,8 @@ def export_run_summaries(
 
     ``finished_only`` skips runs without ``final.json`` or ``diverged.json`` (by default an unfinished
     run's config and evaluations are copied too: the report shows them as
-    unfinished, in the curves only).
+    unfinished, in the curves only); an unfinished run is never copied over a summary that
+    holds ``final.json`` (it lands once it finishes).
 
     Raises:
         FileNotFoundError: if ``runs_root`` is not a directory.
@@ -88,8 +89,11 @@ def export_run_summaries(
     for run in runs:
         if out == run or out in run.parents:
             continue  # an earlier export under runs_root itself
-        if finished_only and not any((run / f).is_file() for f in ("final.json", "diverged.json")):
+        ended = any((run / f).is_file() for f in ("final.json", "diverged.json"))
+        if finished_only and not ended:
             continue
+        if not ended and (out / run.relative_to(root) / "final.json").is_file():
+            continue  # never replace a finished summary by an unfinished copy (a retrained run)
         files = [run / name for name in SUMMARY_FILES if (run / name).is_file()]
         if logs:
             files += sorted((run / "logs" / "scalars").rglob("*.csv"))
