@@ -12,8 +12,7 @@ continues interrupted ones from their last checkpoint (``--summaries DIR`` copie
 each finished process's small files, config, evaluations and logs, to DIR for
 committing: ``python recipes/report.py DIR`` then works from them; a run missing from
 the root whose summary there is finished is skipped, as in a fresh checkout). Arguments
-after ``--``
-are Hydra overrides passed to every run. ``--jobs`` processes run at once
+after ``--`` are Hydra overrides passed to every run. ``--jobs`` processes run at once
 (default: one per CPU core, each with ``cores / jobs`` torch threads). Each
 run's output goes to ``<run_dir>/stdout.log``. Runs are ordered seed-major so
 that an early stop leaves whole seeds. Then: ``python recipes/report.py <root>``.
