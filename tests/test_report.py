@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from torchrl_gofar.training import paper_results
+from torchrl_gofar.training import paper_results, report_tables
 from torchrl_gofar.training.report import (
     build_report,
     find_runs,
@@ -23,6 +23,7 @@ from torchrl_gofar.training.report import (
     rank_values,
     summarize,
 )
+from torchrl_gofar.training.report_tables import main_comparison
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("discounted_return", "final_distance", "success_rate")
@@ -349,12 +350,52 @@ def test_paper_ablation_table_when_variant_present(tmp_path):
         write_run(tmp_path, "FetchReach", algorithm, 0, final, finished_evals(final))
     md = format_markdown(summarize(find_runs(tmp_path)))
     ret = section(md, "Discounted return")
-    assert "table 7" in ret
-    ours, main, ablation = tables(ret)
-    assert ours["Task"] == ["GoFAR", "GoFAR (HER)", "IQL"]
-    assert main["Task"] == ["GoFAR"]
+    assert "table 7" not in ret  # the variants have their own section
+    ours, main = tables(ret)
+    assert ours["Task"] == ["GoFAR", "IQL"] and main["Task"] == ["GoFAR"]
+    ablations = section(md, "GoFAR ablations (table 7)")
+    ours, paper = tables(ablations)[:2]  # discounted return, then the paper's table 7
+    assert ours["Task"] == paper["Task"] == ["GoFAR", "GoFAR (HER)"]
+    assert paper["FetchReach"] == ["27.80 ± 0.55", "**28.30 ± 0.65**"]
+    assert len(tables(ablations)) == 4  # + final distance and success rate (ours only)
+
+
+def test_ablations_leave_the_main_tables_to_the_comparisons_gofar(tmp_path):
+    """With the comparison's GoFAR (``gofar_paper``) and the ablations' base (``gofar``) both
+    present, the main tables and their average ranks hold one GoFAR, the ablation table the
+    other; the summary figure draws the main comparison only."""
+    for algorithm, ret in (("gofar_paper", 12.0), ("gofar", 7.0), ("gofar_her", 11.0)):
+        final = {"discounted_return": ret, "final_distance": 0.03, "success_rate": ret / 14}
+        write_run(tmp_path, "FetchPush", algorithm, 0, final, finished_evals(final))
+    final = {"discounted_return": 10.0, "final_distance": 0.04, "success_rate": 0.7}
+    write_run(tmp_path, "FetchPush", "wgcsl", 0, final, finished_evals(final))
+    summary = summarize(find_runs(tmp_path))
+    md = format_markdown(summary)
+    ours = tables(section(md, "Success rate"))[0]
+    assert ours["Task"] == ["GoFAR (paper)", "WGCSL"]
+    assert ours["Average rank"] == ["**1.00**", "2.00"]
+    gofar_vs = section(md, "GoFAR against the best other method")
+    assert "| FetchPush | GoFAR (paper) | WGCSL |" in gofar_vs and "GoFAR (HER)" not in gofar_vs
+    ablation = tables(section(md, "GoFAR ablations (table 7)"))[0]
     assert ablation["Task"] == ["GoFAR", "GoFAR (HER)"]
-    assert ablation["FetchReach"] == ["27.80 ± 0.55", "**28.30 ± 0.65**"]
+    assert ablation["FetchPush"] == ["7.00 (1 seed)", "**11.00 (1 seed)**"]
+    assert [s.algorithms for s in [main_comparison(summary)]] == [("gofar_paper", "wgcsl")]
+
+
+def test_the_ablation_configs_are_variants_of_the_ablation_base():
+    """Table 7's GoFAR column is ``ABLATION_BASE``'s runs: each variant config must equal that
+    profile but for the variant's own keys."""
+    configs = Path(report_tables.__file__).parent.parent / "configs" / "algorithm"
+    base = yaml.safe_load((configs / f"{report_tables.ABLATION_BASE}.yaml").read_text())
+    # dual_scale scales chi^2's (y+1)^2 term; the KL dual (log mean exp) has none
+    extra = {"gofar_her": set(), "gofar_binary": set(), "gofar_kl": {"dual_scale"}}
+    for variant, keys in extra.items():
+        own = {"name", "variant", *keys}
+        cfg = yaml.safe_load((configs / f"{variant}.yaml").read_text())
+        assert cfg["variant"] == variant
+        assert {k: v for k, v in cfg.items() if k not in own} == {
+            k: v for k, v in base.items() if k not in own
+        }, variant
 
 
 def test_gofar_paper_runs_stand_beside_the_papers_gofar_column(tmp_path):

@@ -26,7 +26,7 @@ import numpy as np
 
 from torchrl_gofar.evaluation import METRICS
 from torchrl_gofar.training.paper_results import PAPER_TABLES, paper_column
-from torchrl_gofar.training.report_tables import METRIC_TITLES, Summary
+from torchrl_gofar.training.report_tables import METRIC_TITLES, Summary, main_comparison
 from torchrl_gofar.training.runs import (
     TASK_ORDER,
     Run,
@@ -294,8 +294,10 @@ def plot_summary(
 ) -> list[Path]:
     """One figure, ``summary_<metric>.png``: per task a bar per run label (mean ± std over
     seeds) and, on each bar whose algorithm is in the paper's main table, the paper's
-    value (black marker ± std). Returns the written path (none without cells)."""
-    if metric not in summary.metrics or not summary.cells:
+    value (black marker ± std); the main comparison's labels only (ablation variants are
+    in the report's table 7). Returns the written path (none without cells)."""
+    summary = main_comparison(summary)
+    if metric not in summary.metrics or not summary.cells or not summary.algorithms:
         return []
     paper = PAPER_TABLES.get(metric)
     labels, tasks = list(summary.algorithms), list(summary.tasks)

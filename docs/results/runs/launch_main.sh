@@ -26,7 +26,8 @@
 #                   3 seeds, bf16 + compile, root runs/wgcsl_policy, summaries to
 #                   docs/results/wgcsl_policy_advantage (evidence: the form explains WGCSL's
 #                   FetchPush gap to the paper)
-#   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks
+#   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
+#                   GoFAR's public-code profile (gofar) that they are variants of
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
 set -euo pipefail
@@ -76,7 +77,9 @@ case "${STAGE:-gofar}" in
       $data --stack 3 -- $budget precision=bf16 compile=true algorithm.advantage=policy ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
-    $sweep --algorithms gofar_her gofar_binary gofar_kl --tasks $manip \
+    # gofar: the public-code profile the variants are built on, table 7's GoFAR column
+    # (FetchPush / FetchPickAndPlace: the issue-10 runs at this budget, committed here)
+    $sweep --algorithms gofar gofar_her gofar_binary gofar_kl --tasks $manip \
       $data --stack 3 -- $budget precision=bf16 compile=true
     # GoFAR (KL) with the public code's unstable form (its own root: the same run names)
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
