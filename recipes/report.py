@@ -7,20 +7,29 @@
     python recipes/report.py runs --out /tmp/report --metrics success_rate \\
         --no-plots --include-unfinished
 
+    # the tables also between the markers of a hand-written document
+    python recipes/report.py docs/results/runs --out docs/results/main --embed docs/results.md
+
 A run directory is any directory under RUNS_ROOT with a ``config.yaml``
 (written by ``recipes/train.py``, with ``eval.csv`` and, once finished,
 ``final.json``). The Markdown report goes to stdout; ``results.md``,
 ``results.csv`` and ``curves_<task>.png`` go to ``--out``, and their paths and
-any warnings (unfinished runs, differing datasets) to stderr. See
+any warnings (unfinished runs, differing datasets) to stderr. ``--embed DOC``
+also writes the report (without its title, headings one level down) between
+DOC's ``<!-- report:begin ... -->`` and ``<!-- report:end -->`` lines
+(:mod:`torchrl_gofar.training.report_embed`). See
 :mod:`torchrl_gofar.training.report`.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from torchrl_gofar.training.report import METRICS, build_report
+from torchrl_gofar.training.report_embed import embed_report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +46,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-paper", action="store_true", help="omit the paper's tables")
     parser.add_argument("--no-plots", action="store_true", help="do not draw learning curves")
+    parser.add_argument(
+        "--embed",
+        default=None,
+        metavar="DOC",
+        help="also write the report between DOC's report:begin / report:end marker lines",
+    )
+    parser.add_argument(
+        "--embed-levels", type=int, default=1, help="heading levels to shift the embedded report"
+    )
     args = parser.parse_args(argv)
+    doc = None
+    if args.embed is not None:  # before the report is written: a bad DOC changes nothing
+        doc = Path(args.embed)
+        try:
+            embed_report("", doc.read_text(), levels=args.embed_levels)
+        except (OSError, ValueError) as err:
+            print(f"error: --embed {doc}: {err}", file=sys.stderr)
+            return 2
     try:
         result = build_report(
             args.runs_root,
@@ -51,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(result.markdown, end="")
+    if doc is not None:
+        tmp = doc.with_name(doc.name + ".tmp")
+        tmp.write_text(embed_report(result.markdown, doc.read_text(), levels=args.embed_levels))
+        os.replace(tmp, doc)
+        result.files.append(doc)
     for path in result.files:
         print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -37,3 +37,15 @@ def test_main_comparison_tables_regenerate_from_the_committed_summaries(tmp_path
             f"{committed} differs from the report of {RUNS}; run: python recipes/report.py "
             f"{RUNS} --out {os.path.relpath(MAIN, REPO)}"
         )
+
+
+def test_the_tables_in_results_md_are_the_committed_report():
+    """docs/results.md embeds docs/results/main/results.md between its markers, verbatim."""
+    from torchrl_gofar.training.report_embed import embed_report
+
+    doc = (REPO / "docs" / "results.md").read_text()
+    report = (MAIN / "results.md").read_text()
+    assert embed_report(report, doc) == doc, (
+        "the tables in docs/results.md differ from docs/results/main/results.md; run: python "
+        f"recipes/report.py {RUNS} --out {os.path.relpath(MAIN, REPO)} --embed docs/results.md"
+    )

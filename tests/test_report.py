@@ -178,9 +178,9 @@ def cell(mean, std, n, decimals):
 
 
 def test_docstring_examples():
-    from torchrl_gofar.training import report_tables, runs
+    from torchrl_gofar.training import report_embed, report_tables, runs
 
-    for module in (runs, report_tables, paper_results):
+    for module in (runs, report_tables, paper_results, report_embed):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0 and result.failed == 0
 
@@ -752,6 +752,36 @@ def test_cli_options_in_process(runs_root, tmp_path, capsys):
 
     assert main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_cli_embeds_the_report_between_the_documents_markers(runs_root, tmp_path, capsys):
+    from torchrl_gofar.training.report_embed import embed_report, embedded_block
+
+    main = _cli_main()
+    doc = tmp_path / "results.md"
+    head = "# My results\n\nIntro ``## not a heading``.\n\n```\n## in a fence\n```\n"
+    tail = "\n## Discussion\n\nMine.\n"
+    doc.write_text(head + "<!-- report:begin (generated) -->\nstale\n<!-- report:end -->" + tail)
+    argv = [str(runs_root), "--out", str(tmp_path / "out"), "--no-plots", "--embed", str(doc)]
+    assert main(argv) == 0
+    text, report = doc.read_text(), (tmp_path / "out" / "results.md").read_text()
+    assert text.startswith(head) and text.endswith(tail) and "stale" not in text
+    block = embedded_block(text)
+    assert not block.startswith("# Results") and "\n### Success rate (higher is better)" in block
+    assert "\n## Success rate" not in block  # every heading one level down
+    assert block.count("\n|") == report.count("\n|")  # every table row, none lost
+    assert embed_report(report, text) == text  # what the committed-results test checks
+    assert f"wrote {doc}" in capsys.readouterr().err
+    # a document without its markers: an error before anything is written
+    bare = tmp_path / "bare.md"
+    bare.write_text("# no markers\n")
+    out = tmp_path / "out2"
+    assert main([str(runs_root), "--out", str(out), "--no-plots", "--embed", str(bare)]) == 2
+    assert "report:begin" in capsys.readouterr().err
+    assert not out.exists() and bare.read_text() == "# no markers\n"
+    twice = "<!-- report:begin -->\n<!-- report:end -->\n" * 2
+    with pytest.raises(ValueError, match="exactly one"):
+        embed_report("# R\n", twice)
 
 
 def test_cli_end_to_end(runs_root, tmp_path):

@@ -5,7 +5,7 @@
 # every method (the issue-10 result), evaluation every 2,000 updates on 20 episodes and
 # 100 final episodes. Resumable: run it again and finished runs are skipped. Every finished
 # process's small files land in docs/results/runs/ (commit them); then
-#     python recipes/report.py docs/results/runs --out docs/results/main
+#     python recipes/report.py docs/results/runs --out docs/results/main --embed docs/results.md
 #
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
