@@ -472,7 +472,7 @@ def test_build_report_files(runs_root, tmp_path, capsys):
 
     runs = tables(section(result.markdown, "Runs"))[0]
     assert runs["FetchPush"][:3] == ["WGCSL", "0, 1, 2", "2 (50/100)"]
-    assert runs["FetchReach"][3:] == ["—", "100", "`aaaaaaaaaaaa`", "yes"]  # none diverged
+    assert runs["FetchReach"][3:7] == ["—", "100", "`aaaaaaaaaaaa`", "yes"]  # none diverged
 
     # default output directory
     default = build_report(runs_root, plots=False, quiet=True)
@@ -482,6 +482,24 @@ def test_build_report_files(runs_root, tmp_path, capsys):
     ]
 
 
+def test_runs_table_gives_wall_time_once_per_process_and_the_machines(tmp_path):
+    final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
+    machine = {"processor": "x86_64", "cpu_count": 2, "torch_threads": 1, "device": "cpu"}
+    for seed in (0, 1):  # two seeds stacked in one 100 s process
+        run = write_run(tmp_path, "FetchPush", "gcsl", seed, final, finished_evals(final))
+        data = json.loads((run / "final.json").read_text())
+        data.update(wall_time_s=100.0, stacked_members=2, machine={**machine, "torch": "2.x"})
+        (run / "final.json").write_text(json.dumps(data))
+    write_run(tmp_path, "FetchPush", "wgcsl", 0, final, finished_evals(final))  # 12.5 s, alone
+    md = format_markdown(summarize(find_runs(tmp_path)))
+    runs = tables(section(md, "Runs"))[0]
+    assert runs["FetchPush"][-1] == "100 s (1 process, 2 seeds)"  # not 200: one process
+    assert "Wall time" in runs["Task"][-1]
+    note = section(md, "Runs").split("Machines (from `final.json`): ")[1]
+    assert note.startswith("x86_64, 2 cores, 1 torch thread, cpu, torch 2.x (2 runs).")
+    assert f"{(100 + 12.5) / 3600:,.1f} h in all over 2 processes" in note
+
+
 def test_dataset_mismatch_warning(tmp_path):
     for seed, sha in enumerate(["1" * 64, "2" * 64]):
         final = {"discounted_return": 1.0 + seed, "final_distance": 0.1, "success_rate": 0.5}
@@ -489,7 +507,7 @@ def test_dataset_mismatch_warning(tmp_path):
     summary = summarize(find_runs(tmp_path))
     assert any("different datasets" in w for w in summary.warnings)
     md = format_markdown(summary)
-    assert "**no**" in tables(section(md, "Runs"))[0]["FetchPush"][-1]
+    assert "**no**" in tables(section(md, "Runs"))[0]["FetchPush"][6]
     assert "`111111111111`" in md and "`222222222222`" in md
 
 

@@ -2,8 +2,8 @@
 
 The warnings (unfinished and diverged runs, seeds or algorithms trained on
 different datasets) and the closing "Runs" table of ``results.md`` (seeds,
-unfinished and diverged runs, update counts, dataset checksums per task and
-method). :mod:`~torchrl_gofar.training.report_tables` puts them into the
+unfinished and diverged runs, update counts, dataset checksums and training wall
+time per task and method, and the machines the runs name). :mod:`~torchrl_gofar.training.report_tables` puts them into the
 report.
 """
 
@@ -63,13 +63,47 @@ def _dataset_warnings(runs: Sequence[Run]) -> list[str]:
     return warnings
 
 
+def _process_seconds(runs: Sequence[Run]) -> tuple[float, int]:
+    """The finished runs' training seconds counted once per process (stacked members share
+    their process's wall time) and the number of processes."""
+    timed = [r for r in runs if r.finished and r.wall_time_s is not None]
+    seconds = sum(r.wall_time_s / r.stacked_members for r in timed)
+    return seconds, round(sum(1 / r.stacked_members for r in timed))
+
+
+def _wall_cell(runs: Sequence[Run]) -> str:
+    seconds, processes = _process_seconds(runs)
+    if not processes:
+        return _MISSING
+    seeds = sum(r.finished and r.wall_time_s is not None for r in runs)
+    unit = "process" if processes == 1 else "processes"
+    return f"{seconds:,.0f} s ({processes} {unit}, {seeds} seed{'s' if seeds != 1 else ''})"
+
+
+def _machines_note(runs: Sequence[Run]) -> list[str]:
+    machines: dict[str, int] = {}
+    for r in runs:
+        if r.finished and r.machine:
+            machines[r.machine] = machines.get(r.machine, 0) + 1
+    if not machines:
+        return []
+    seconds, processes = _process_seconds(runs)
+    listed = "; ".join(f"{m} ({n} runs)" for m, n in sorted(machines.items()))
+    return [
+        "",
+        f"Machines (from `final.json`): {listed}. Wall time: `final.json`'s training time, "
+        "counted once per process (stacked seeds share one); "
+        f"{seconds / 3600:,.1f} h in all over {processes} processes (some ran side by side).",
+    ]
+
+
 def _runs_section(summary: Summary) -> list[str]:
     lines = [
         "## Runs",
         "",
         "| Task | Algorithm | Seeds | Unfinished | Diverged | Updates | Dataset sha256 "
-        "| Same dataset |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Same dataset | Wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for (task, label), group in group_runs(summary.runs).items():
         finished = [r for r in group if r.finished]
@@ -89,6 +123,7 @@ def _runs_section(summary: Summary) -> list[str]:
             ", ".join(str(u) for u in updates) or _MISSING,
             ", ".join(f"`{s[:12]}`" for s in shas) or "?",
             same,
+            _wall_cell(group),
         ]
         lines.append("| " + " | ".join(cols) + " |")
-    return lines
+    return lines + _machines_note(summary.runs)

@@ -163,6 +163,31 @@ class Run:
         return str(sha) if sha else None
 
     @property
+    def wall_time_s(self) -> float | None:
+        """``final.json``'s training wall time (a stacked process's, shared by its members)."""
+        value = (self.final or {}).get("wall_time_s")
+        return float(value) if isinstance(value, int | float) else None
+
+    @property
+    def stacked_members(self) -> int:
+        """How many seeds trained in this run's process (1 unless stacked)."""
+        value = (self.final or {}).get("stacked_members", 1)
+        return int(value) if isinstance(value, int) and value >= 1 else 1
+
+    @property
+    def machine(self) -> str | None:
+        """``final.json``'s machine in words (processor, cores, torch threads, device, torch)."""
+        m = (self.final or {}).get("machine")
+        if not isinstance(m, dict):
+            return None
+        threads = m.get("torch_threads")
+        return (
+            f"{m.get('processor', '?')}, {m.get('cpu_count', '?')} cores, "
+            f"{threads} torch thread{'s' if threads != 1 else ''}, {m.get('device', '?')}, "
+            f"torch {m.get('torch', '?')}"
+        )
+
+    @property
     def display(self) -> str:
         """The label as a table header: the algorithm's display name in place of its name
         (``GoFAR [divergence=kl]``); an explicit ``label`` from ``config.yaml`` verbatim."""
