@@ -9,9 +9,9 @@
 #
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
-#   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL,
-#                   DDPG and AM (fp32: bf16 not checked for them), 3 seeds stacked per
-#                   process on the fast path
+#   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL
+#                   (3 seeds stacked per process), DDPG and AM (fp32: bf16 not checked for
+#                   them; one seed per process), on the fast path
 #   STAGE=bf16_checks  DDPG and AM (CHECK="ddpg am") in bf16 on FetchPush, 3 seeds, the
 #                   comparison's budget (summaries to docs/results/bf16_check_<algorithm>):
 #                   AM is the costliest baseline (5.6 GFLOP per update, 10 random actions;
@@ -60,8 +60,11 @@ case "${STAGE:-gofar}" in
       case $a in
         wgcsl) $sweep --algorithms wgcsl --tasks $TASKS $data --stack 3 -- $budget precision=bf16 compile=true ;;
         gcsl) $sweep --algorithms gcsl --tasks $TASKS $data --stack 3 -- $budget ;;
-        ddpg) $sweep --algorithms ddpg --tasks $TASKS $data --stack 3 -- $budget precision=${DDPG_PRECISION:-fp32} ;;
-        am) $sweep --algorithms am --tasks $TASKS $data --stack 3 -- $budget precision=${AM_PRECISION:-fp32} ;;
+        # DDPG and AM one seed per process: stacking gains them nothing (member-updates/s,
+        # docs/performance.md: DDPG 23.0 single vs 21.6 stacked, AM 5.4 vs 5.1), and a
+        # shorter process loses less to an interrupted session (runs/ is not committed)
+        ddpg) $sweep --algorithms ddpg --tasks $TASKS $data --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-fp32} ;;
+        am) $sweep --algorithms am --tasks $TASKS $data --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-fp32} ;;
         *) echo "unknown baseline $a" >&2; exit 2 ;;
       esac
     done ;;
@@ -69,7 +72,7 @@ case "${STAGE:-gofar}" in
     for a in ${CHECK:-ddpg am}; do
       python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/bf16_check_$a \
         --summaries docs/results/bf16_check_$a --seeds 0 1 2 --jobs $JOBS --algorithms $a --tasks FetchPush \
-        --dataset FetchPush=datasets/FetchPush-mix-1M --stack 3 -- $budget precision=bf16
+        --dataset FetchPush=datasets/FetchPush-mix-1M --stack 1 -- $budget precision=bf16
     done ;;
   wgcsl_policy)
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/wgcsl_policy \
