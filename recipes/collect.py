@@ -9,6 +9,11 @@ The paper's recipes (appendix G.3):
     python recipes/collect.py --task FetchPush --transitions 1000000 \\
         --mixture expert=0.1 random=0.9 --out datasets/FetchPush-mix-1M
 
+    # the same with Gaussian action noise (std 0.2) on the scripted expert's part; the
+    # random part is the same episodes as above (same seed, same part index)
+    python recipes/collect.py --task FetchPickAndPlace --transitions 1000000 \\
+        --mixture expert=0.1 random=0.9 --expert-noise 0.2 --out datasets/FetchPickAndPlace-mixnoise02-1M
+
 The same command reproduces the same dataset checksum (whatever --workers,
 and with ``--backend ray``: shards as Ray tasks on a cluster, ``--address``);
 an interrupted run resumes from its finished shards (``<out>.shards``).
@@ -53,6 +58,14 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
         default=None,
         help="e.g. expert=0.1 random=0.9 (expert = --policy when it is a checkpoint)",
     )
+    parser.add_argument(
+        "--expert-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="Gaussian action noise (std) on the scripted expert, e.g. for a mixture whose "
+        "expert part varies like a trained agent's; recorded in the dataset's metadata",
+    )
     size = parser.add_mutually_exclusive_group(required=True)
     size.add_argument("--transitions", type=int)
     size.add_argument("--episodes", type=int)
@@ -89,7 +102,15 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
     except ValueError as err:  # lists the registered tasks
         parser.error(str(err))
     policy = args.policy
-    if policy not in ("random", "expert"):
+    if args.expert_noise < 0:
+        parser.error(f"--expert-noise must be >= 0, got {args.expert_noise}")
+    uses_expert = policy == "expert" or (args.mixture and policy == "random")
+    if args.expert_noise and not uses_expert:
+        parser.error("--expert-noise is for the scripted expert (--policy expert or --mixture)")
+    expert = f"expert:noise={args.expert_noise:g}" if args.expert_noise else "expert"
+    if policy == "expert":
+        policy = expert
+    if policy not in ("random", expert):
         if not Path(policy).is_file():
             sys.exit(f"--policy must be random, expert or an existing checkpoint, got {policy!r}")
         from torchrl_gofar.online_her import HERPolicyFactory
@@ -112,7 +133,12 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
         shard_episodes=args.shard_episodes,
         overwrite=args.overwrite,
         backend=args.backend,
-        policies={"policy": policy, **({"expert": policy} if not isinstance(policy, str) else {})},
+        policies={
+            "policy": policy,
+            # a checkpoint or a noisy script for the mixture's expert part (else its name)
+            **({"expert": policy} if not isinstance(policy, str) else {}),
+            **({"expert": expert} if isinstance(policy, str) and args.expert_noise else {}),
+        },
     )
     ds = EpisodicDataset.load(args.out, task=task.name)
     print(

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchrl_gofar.data import EpisodicDataset, collect
 from torchrl_gofar.training import collect_composition
@@ -199,6 +200,31 @@ def test_collect_recipe_writes_the_training_recipes_dataset(tmp_path):
         collect_composition(
             "PointMass", {"expert": 0.1, "random": 0.9}, num_episodes=2, path=tmp_path / "s"
         )
+
+
+def test_collect_recipe_noisy_expert_changes_only_the_expert_part(tmp_path, capsys):
+    collect_recipe = _load("collect")
+    args = ["--task", "FetchPush", "--episodes", "4", "--workers", "0"]
+    mix = ["--mixture", "expert=0.5", "random=0.5"]
+    clean = collect_recipe.main([*args, *mix, "--out", str(tmp_path / "clean")])
+    noisy = collect_recipe.main(
+        [*args, *mix, "--expert-noise", "0.3", "--out", str(tmp_path / "n")]
+    )
+    again = collect_recipe.main(
+        [*args, *mix, "--expert-noise", "0.3", "--out", str(tmp_path / "a")]
+    )
+    assert noisy.checksum == again.checksum != clean.checksum  # seeded: reproducible
+    same = [torch.equal(clean.episode(i)["action"], noisy.episode(i)["action"]) for i in range(4)]
+    assert sorted(same) == [False, False, True, True]  # the random half is the same episodes
+    parts = json.dumps(noisy.metadata)
+    assert "expert:noise=0.3" in parts and "expert:noise" not in json.dumps(clean.metadata)
+    capsys.readouterr()
+    for bad in (["--expert-noise", "0.1"], [*mix, "--expert-noise", "-1"]):
+        with pytest.raises(SystemExit):
+            collect_recipe.main([*args, *bad, "--out", str(tmp_path / "bad")])
+        assert "--expert-noise" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="expert:noise=SIGMA"):
+        collect("FetchPush", "expert:noise=x", num_episodes=1, num_workers=0, progress=False)
 
 
 def test_an_interrupted_mixture_keeps_its_finished_parts(tmp_path, monkeypatch):

@@ -32,15 +32,36 @@ from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetCorruptedError, DatasetError, EpisodicDataset
 from torchrl_gofar.data.experts import RandomPolicy, scripted_expert
 
-__all__ = ["collect", "make_policy"]
+__all__ = ["collect", "expert_noise", "make_policy"]
 
 PolicySpec = str | Callable[[TensorDictBase], TensorDictBase]
 
 
+def expert_noise(spec: str) -> float | None:
+    """The action-noise std of an expert spec (``"expert"``: 0, ``"expert:noise=0.2"``:
+    0.2), or ``None`` if ``spec`` names no scripted expert.
+
+    >>> expert_noise("expert"), expert_noise("expert:noise=0.2"), expert_noise("random")
+    (0.0, 0.2, None)
+    """
+    if spec == "expert":
+        return 0.0
+    name, sep, option = spec.partition(":")
+    key, eq, value = option.partition("=")
+    if name != "expert" or not sep or key != "noise" or not eq:
+        return None
+    try:
+        noise = float(value)
+    except ValueError:
+        return None
+    return noise if noise >= 0 and noise == noise else None
+
+
 def make_policy(spec: PolicySpec, task: str, seed: int):
     """Resolve a policy spec: ``"random"``, ``"expert"`` (the task's scripted
-    expert), a zero-argument factory marked with ``factory=True`` attribute, or
-    a policy callable used as is."""
+    expert), ``"expert:noise=SIGMA"`` (the same with Gaussian action noise of std SIGMA,
+    seeded by ``seed``), a zero-argument factory marked with ``factory=True`` attribute,
+    or a policy callable used as is."""
     from torchrl_gofar.envs import get_task
 
     if isinstance(spec, str):
@@ -48,9 +69,13 @@ def make_policy(spec: PolicySpec, task: str, seed: int):
             return RandomPolicy(
                 get_task(task).action_dim, generator=torch.Generator().manual_seed(seed)
             )
-        if spec == "expert":
-            return scripted_expert(task)
-        raise ValueError(f"Unknown policy {spec!r}: use 'random', 'expert' or a policy object.")
+        noise = expert_noise(spec)
+        if noise is not None:
+            return scripted_expert(task, noise=noise, seed=seed)
+        raise ValueError(
+            f"Unknown policy {spec!r}: use 'random', 'expert', 'expert:noise=SIGMA' or a "
+            "policy object."
+        )
     if getattr(spec, "factory", False):
         return spec()
     return spec
@@ -245,7 +270,8 @@ def collect(
     Args:
         task: a registered task name.
         policy: ``"random"`` (uniform actions), ``"expert"`` (the task's
-            scripted expert) or a picklable TorchRL policy (or a factory with a
+            scripted expert), ``"expert:noise=SIGMA"`` (with Gaussian action noise of
+            std SIGMA, seeded per shard) or a picklable TorchRL policy (or a factory with a
             ``factory = True`` attribute, e.g. one loading a checkpoint in the
             worker).
         num_episodes / num_transitions: size (give one; transitions are rounded
@@ -268,6 +294,8 @@ def collect(
     from torchrl_gofar.envs import get_task
 
     goal_task = get_task(task)
+    if isinstance(policy, str) and policy != "random" and expert_noise(policy) is None:
+        make_policy(policy, task, seed)  # raises: say so before any worker starts
     num_episodes = _check_request(
         goal_task.max_steps, num_episodes, num_transitions, shard_episodes, path, overwrite, backend
     )

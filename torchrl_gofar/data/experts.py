@@ -223,25 +223,37 @@ class ActionFunctionPolicy(_Expert):
 EXPERT_TASKS = (*SCRIPTED_EXPERTS, "FetchSlide", "HandReach", "DClawTurn", "DMCReacher")
 
 
-def scripted_expert(task: str):
-    """The scripted expert policy of ``task`` (see :data:`EXPERT_TASKS`)."""
+def scripted_expert(task: str, noise: float = 0.0, seed: int | None = None):
+    """The scripted expert policy of ``task`` (see :data:`EXPERT_TASKS`).
+
+    ``noise``: std of i.i.d. Gaussian noise added to every action (then clipped to
+    ``[-1, 1]``), drawn from a generator seeded with ``seed`` (``None``: torch's global
+    RNG), e.g. to make an expert less consistent than the script (a trained agent's data
+    varies more).
+    """
+    if noise < 0:
+        raise ValueError(f"noise must be non-negative, got {noise}.")
+    generator = torch.Generator().manual_seed(int(seed)) if noise and seed is not None else None
+    kwargs = {"noise": noise, "generator": generator} if noise else {}
     if task in SCRIPTED_EXPERTS:
-        return SCRIPTED_EXPERTS[task]()
+        return SCRIPTED_EXPERTS[task](**kwargs)
     if task == "FetchSlide":
         from torchrl_gofar.data.expert_fetchslide import FetchSlideExpert
 
-        return FetchSlideExpert()
+        return FetchSlideExpert(**kwargs)
     if task == "HandReach":
         from torchrl_gofar.data.expert_handreach import HandReachExpert
 
-        return HandReachExpert()
+        return HandReachExpert(**kwargs)
     if task == "DClawTurn":
         from torchrl_gofar.envs.dclaw import DClawScriptedPolicy
 
-        return DClawScriptedPolicy()
+        return DClawScriptedPolicy(noise_std=noise, seed=seed if noise else None)
     if task == "DMCReacher":
         from torchrl_gofar.envs.dm_control_tasks import reacher_scripted_action
 
+        if noise:
+            raise ValueError("the DMCReacher scripted expert takes no action noise")
         return ActionFunctionPolicy(reacher_scripted_action)
     raise ValueError(
         f"No scripted expert for {task!r} (experts exist for {list(EXPERT_TASKS)}); "

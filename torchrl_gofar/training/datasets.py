@@ -39,6 +39,12 @@ def dataset_cache_path(task: str, composition: str, transitions: int, seed: int,
     return cache_dir(root) / f"{task}-{composition}-{transitions}-seed{seed}"
 
 
+def _spec_note(name: str, policies: Mapping[str, object]) -> str:
+    # a part collected with another named policy (e.g. "expert:noise=0.2") says which
+    spec = policies.get(name, name)
+    return f"; {spec}" if isinstance(spec, str) and spec != name else ""
+
+
 def collect_composition(
     task: str,
     mixture: Mapping[str, float],
@@ -98,7 +104,7 @@ def collect_composition(
             num_episodes=round(num_episodes * frac),
             work_dir=part_dir,
             seed=seed * 10 + i,
-            description=f"{name} ({frac:.0%} of the mixture)",
+            description=f"{name} ({frac:.0%} of the mixture)" + _spec_note(name, policies),
             **common,
         )
         parts.append((part, frac))
