@@ -26,6 +26,8 @@
 #                   3 seeds, bf16 + compile, root runs/wgcsl_policy, summaries to
 #                   docs/results/wgcsl_policy_advantage (evidence: the form explains WGCSL's
 #                   FetchPush gap to the paper)
+#   STAGE=long      GoFAR (gofar_paper) at the paper's 400k updates on FetchPush, one seed
+#                   (summaries to docs/results/long_400k)
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
 #                   GoFAR's public-code profile (gofar) that they are variants of
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
@@ -88,6 +90,12 @@ case "${STAGE:-gofar}" in
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
       --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
       --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public ;;
+  long)  # item 6: GoFAR at the paper's 400k updates, FetchPush, seed 0 (one process, ~2.5-4.5 h
+    # here: start it first in a session; runs/ is not committed, so it must finish within one)
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/long \
+      --summaries docs/results/long_400k --seeds 0 --jobs 1 --algorithms gofar_paper --tasks FetchPush \
+      --dataset FetchPush=datasets/FetchPush-mix-1M --stack 1 -- updates=400000 eval.every=20000 \
+      eval.episodes=20 eval.final_episodes=100 checkpoint.every=10000 lr_schedule=cosine precision=bf16 compile=true ;;
   *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
 esac; exit  # on the same line: bash parses it with the case, so editing this file
 # while a stage runs cannot make the running copy read shifted bytes after the stage ends
