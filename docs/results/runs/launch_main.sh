@@ -26,6 +26,8 @@
 #                   3 seeds, bf16 + compile, root runs/wgcsl_policy, summaries to
 #                   docs/results/wgcsl_policy_advantage (evidence: the form explains WGCSL's
 #                   FetchPush gap to the paper)
+#   STAGE=noisy_expert  GCSL, GoFAR, WGCSL on FetchPickAndPlace with the expert part's actions
+#                   noised (NOISE=0.2; summaries to docs/results/noisy_expert02)
 #   STAGE=long      GoFAR (gofar_paper) at the paper's 400k updates on FetchPush, one seed
 #                   (summaries to docs/results/long_400k)
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
@@ -90,6 +92,17 @@ case "${STAGE:-gofar}" in
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
       --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
       --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public ;;
+  noisy_expert)  # evidence for the FetchPickAndPlace gap: the same mixture with the scripted
+    # expert's actions noised (std ${NOISE:-0.2}); do GCSL / WGCSL lose more than GoFAR?
+    n=${NOISE:-0.2}; d=datasets/FetchPickAndPlace-mixnoise${n/./}-1M
+    [ -e $d ] || python -u recipes/collect.py --task FetchPickAndPlace --transitions 1000000 \
+      --mixture expert=0.1 random=0.9 --expert-noise $n --workers 1 --out $d
+    for a in ${NOISY_ALGORITHMS:-gcsl gofar_paper wgcsl}; do
+      case $a in gcsl) extra="";; *) extra="precision=bf16 compile=true";; esac
+      python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/noisy_expert$n \
+        --summaries docs/results/noisy_expert${n/./} --seeds 0 1 2 --jobs $JOBS --algorithms $a \
+        --tasks FetchPickAndPlace --dataset FetchPickAndPlace=$d --stack 3 -- $budget $extra
+    done ;;
   long)  # item 6: GoFAR at the paper's 400k updates, FetchPush, seed 0 (one process, ~2.5-4.5 h
     # here: start it first in a session; runs/ is not committed, so it must finish within one)
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/long \
