@@ -588,7 +588,8 @@ def format_markdown(
         better = "higher" if HIGHER_IS_BETTER[metric] else "lower"
         lines += [f"## {METRIC_TITLES[metric]} ({better} is better)", ""]
         if not main.cells or not main.algorithms:
-            lines += ["No finished runs yet." if not main.cells else "No runs here.", ""]
+            empty = "No finished runs yet." if not main.cells else "Only ablation variants (below)."
+            lines += [empty, ""]
             continue
         lines += [*_our_table(main, metric), ""]
         if paper:
