@@ -358,6 +358,11 @@ def test_paper_ablation_table_when_variant_present(tmp_path):
     assert ours["Task"] == paper["Task"] == ["GoFAR", "GoFAR (HER)"]
     assert paper["FetchReach"] == ["27.80 ± 0.55", "**28.30 ± 0.65**"]
     assert len(tables(ablations)) == 4  # + final distance and success rate (ours only)
+    only = tmp_path / "only"
+    write_run(only, "FetchReach", "gofar_her", 0, final, finished_evals(final))
+    md = format_markdown(summarize(find_runs(only)))
+    assert "Only ablation variants (below)." in section(md, "Success rate")
+    assert tables(section(md, "GoFAR ablations (table 7)"))[0]["Task"] == ["GoFAR (HER)"]
 
 
 def test_ablations_leave_the_main_tables_to_the_comparisons_gofar(tmp_path):
