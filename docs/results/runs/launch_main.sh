@@ -10,8 +10,9 @@
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
 #   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL
-#                   (3 seeds stacked per process), DDPG and AM (fp32: bf16 not checked for
-#                   them; one seed per process), on the fast path
+#                   (3 seeds stacked per process), DDPG (fp32 on FetchPush, bf16 elsewhere
+#                   after its bf16 check) and AM (fp32: bf16 not checked yet), one seed per
+#                   process, on the fast path
 #   STAGE=bf16_checks  DDPG and AM (CHECK="ddpg am") in bf16 on FetchPush, 3 seeds, the
 #                   comparison's budget (summaries to docs/results/bf16_check_<algorithm>):
 #                   AM is the costliest baseline (5.6 GFLOP per update, 10 random actions;
@@ -67,7 +68,13 @@ case "${STAGE:-gofar}" in
         # DDPG and AM one seed per process: stacking gains them nothing (member-updates/s,
         # docs/performance.md: DDPG 23.0 single vs 21.6 stacked, AM 5.4 vs 5.1), and a
         # shorter process loses less to an interrupted session (runs/ is not committed)
-        ddpg) $sweep --algorithms ddpg --tasks $TASKS $data --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-fp32} ;;
+        # DDPG: fp32 on FetchPush (trained first), bf16 elsewhere since its bf16 check
+        # (docs/performance.md); DDPG_PRECISION overrides both
+        ddpg) for t in $TASKS; do
+                case $t in FetchReach|DClawTurn) d=datasets/$t-random-1M;; *) d=datasets/$t-mix-1M;; esac
+                [ $t = FetchPush ] && p=fp32 || p=bf16
+                $sweep --algorithms ddpg --tasks $t --dataset $t=$d --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-$p}
+              done ;;
         am) $sweep --algorithms am --tasks $TASKS $data --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-fp32} ;;
         *) echo "unknown baseline $a" >&2; exit 2 ;;
       esac
