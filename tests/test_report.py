@@ -178,9 +178,9 @@ def cell(mean, std, n, decimals):
 
 
 def test_docstring_examples():
-    from torchrl_gofar.training import report_embed, report_tables, runs
+    from torchrl_gofar.training import report_ablations, report_embed, report_tables, runs
 
-    for module in (runs, report_tables, paper_results, report_embed):
+    for module in (runs, report_tables, paper_results, report_embed, report_ablations):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0 and result.failed == 0
 

@@ -98,9 +98,10 @@ def _inclusive_threshold_fns(distance_fn: GoalFn, threshold: float):
     """``(reward_fn, success_fn)`` with dm-control's inclusive bound ``d <= threshold``.
 
     Distances are computed in the inputs' dtype; a float64 input reproduces
-    dm-control's float64 computation exactly (``torch.linalg.vector_norm``
-    rounds like ``np.linalg.norm``). :class:`DMCGoalEnv` applies the same
-    operations to one distance per step.
+    dm-control's float64 computation exactly (:func:`_norm`: the squares summed
+    in component order, then a correctly rounded square root, as
+    ``np.linalg.norm`` does). :class:`DMCGoalEnv` applies the same operations to
+    one distance per step.
     """
 
     def reward_fn(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
@@ -112,8 +113,31 @@ def _inclusive_threshold_fns(distance_fn: GoalFn, threshold: float):
     return reward_fn, success_fn
 
 
+@torch.compiler.disable  # numpy on CPU tensors: a graph break, not an error, under compile
+def _ieee_sqrt(x: Tensor) -> Tensor:
+    """The square root rounded as IEEE 754 requires (numpy's, and CUDA's).
+
+    torch's vectorised CPU kernels on an AVX512 machine are accurate to an ulp, not
+    correctly rounded (measured with torch 2.14.1: 1.3% of float64 and 17% of float32
+    results differ from ``np.sqrt`` by one ulp), which moves dm-control's inclusive
+    ``distance <= radius`` boundary by an ulp; an AVX2 kernel matched. CPU tensors
+    therefore take numpy's square root (no gradient: distances only decide rewards).
+    """
+    if x.device.type != "cpu":
+        return torch.sqrt(x)
+    return torch.from_numpy(np.asarray(np.sqrt(x.detach().numpy())))
+
+
+def _norm(diff: Tensor) -> Tensor:
+    """``np.linalg.norm(diff, axis=-1)`` bit for bit: squares summed in component order."""
+    total = diff[..., 0] * diff[..., 0]
+    for k in range(1, diff.shape[-1]):
+        total = total + diff[..., k] * diff[..., k]
+    return _ieee_sqrt(total)
+
+
 def _planar_distance(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
-    return torch.linalg.vector_norm(achieved_goal - desired_goal, dim=-1)
+    return _norm(achieved_goal - desired_goal)
 
 
 def reacher_threshold(difficulty: str = REACHER_DIFFICULTY) -> float:
@@ -143,7 +167,7 @@ def _bring_ball_distance(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:
     # float64 input rounds exactly as ``np.linalg.norm`` does.
     diff = achieved_goal - desired_goal
     dy = torch.full_like(diff[..., :1], -_MANIPULATOR_TARGET_Y)
-    return torch.linalg.vector_norm(torch.cat([diff[..., :1], dy, diff[..., 1:]], dim=-1), dim=-1)
+    return _norm(torch.cat([diff[..., :1], dy, diff[..., 1:]], dim=-1))
 
 
 def bring_ball_goal_fns():
