@@ -391,10 +391,12 @@ def main(argv: list[str] | None = None) -> int:
         for _, cmd in runs:
             print(" ".join(cmd))
         return 0
-    in_summaries = [
-        m for d, _ in runs for m in d
+    in_summaries = {
+        m
+        for d, _ in runs
+        for m in d
         if finished_in_summaries(m, overrides, args.root, args.summaries)
-    ]  # fmt: skip
+    }
     todo = [(d, c) for d, c in runs if not all(done(m, overrides) or m in in_summaries for m in d)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {args.jobs} in parallel")
     if in_summaries:

@@ -40,6 +40,7 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
+from torchrl_gofar.envs.common import _numpy_order_square_sum
 from torchrl_gofar.envs.registry import GoalTask, register_task
 
 __all__ = [
@@ -129,11 +130,10 @@ def _ieee_sqrt(x: Tensor) -> Tensor:
 
 
 def _norm(diff: Tensor) -> Tensor:
-    """``np.linalg.norm(diff, axis=-1)`` bit for bit: squares summed in component order."""
-    total = diff[..., 0] * diff[..., 0]
-    for k in range(1, diff.shape[-1]):
-        total = total + diff[..., k] * diff[..., k]
-    return _ieee_sqrt(total)
+    """``np.linalg.norm(diff, axis=-1)`` bit for bit: the squares summed in numpy's order
+    (the Fetch goal functions' :func:`~torchrl_gofar.envs.common._numpy_order_square_sum`),
+    then a correctly rounded square root."""
+    return _ieee_sqrt(_numpy_order_square_sum(diff))
 
 
 def _planar_distance(achieved_goal: Tensor, desired_goal: Tensor) -> Tensor:

@@ -41,11 +41,11 @@ JOBS=${JOBS:-$(nproc)}
 default_tasks="FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"
 [ "${STAGE:-}" = wgcsl_policy ] && default_tasks="FetchPush FetchPickAndPlace"
 TASKS=${TASKS:-$default_tasks}
-data=""  # the G.3 datasets of the tasks in $TASKS: 1M random, or 100k expert + 900k random
-for t in $TASKS; do
-  case $t in FetchReach|DClawTurn) data="$data --dataset $t=datasets/$t-random-1M";;
-             *) data="$data --dataset $t=datasets/$t-mix-1M";; esac
-done
+dataset_of() {  # a task's G.3 dataset: 1M random, or 100k expert + 900k random
+  case $1 in FetchReach|DClawTurn) echo datasets/$1-random-1M;; *) echo datasets/$1-mix-1M;; esac
+}
+data=""  # the datasets of the tasks in $TASKS
+for t in $TASKS; do data="$data --dataset $t=$(dataset_of $t)"; done
 budget="updates=40000 eval.every=2000 eval.episodes=20 eval.final_episodes=100 checkpoint.every=2000 lr_schedule=cosine"
 sweep="python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
 case "${STAGE:-gofar}" in
@@ -71,9 +71,8 @@ case "${STAGE:-gofar}" in
         # DDPG: fp32 on FetchPush (trained first), bf16 elsewhere since its bf16 check
         # (docs/performance.md); DDPG_PRECISION overrides both
         ddpg) for t in $TASKS; do
-                case $t in FetchReach|DClawTurn) d=datasets/$t-random-1M;; *) d=datasets/$t-mix-1M;; esac
                 [ $t = FetchPush ] && p=fp32 || p=bf16
-                $sweep --algorithms ddpg --tasks $t --dataset $t=$d --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-$p}
+                $sweep --algorithms ddpg --tasks $t --dataset $t=$(dataset_of $t) --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-$p}
               done ;;
         am) $sweep --algorithms am --tasks $TASKS $data --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-fp32} ;;
         *) echo "unknown baseline $a" >&2; exit 2 ;;
