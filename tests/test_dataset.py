@@ -224,6 +224,9 @@ def test_round_trip_memmapped(task, tmp_path):
     assert meta["policy"] == "test" and "created" in meta
     for pkg in ("torch", "torchrl", "tensordict", "numpy", "gymnasium"):
         assert pkg in meta["versions"]
+    # the CPU and the kernel levels, for tracing a checksum that differs on another machine
+    assert meta["machine"]["cpu_model"] and meta["machine"]["cpu_count"] >= 1
+    assert "torch_cpu_capability" in meta["machine"] and "numpy_simd" in meta["machine"]
     # the same content gives the same checksum whatever the creation time
     ds.save(tmp_path / "again")
     assert EpisodicDataset.load(tmp_path / "again").checksum == checksum

@@ -71,6 +71,7 @@ def test_hydra_recipe_trains_every_algorithm_on_fetchreach(cache, tmp_path, algo
     final = train.main(cfg)  # Hydra passes an explicit config straight through
     assert final["algorithm"] == algorithm and final["updates"] == 4
     assert json.loads((run_dir / "final.json").read_text()) == final
+    assert final["machine"]["cpu_model"] and final["machine"]["torch_threads"] >= 1
     assert "success rate" in capsys.readouterr().out
 
 

@@ -276,7 +276,7 @@ def test_gofar_against_the_best_other_method(runs_root):
     p = stats.ttest_ind(gofar, am, equal_var=False).pvalue
     assert ret["FetchReach"][:3] == ["GoFAR", "AM", f"{gofar.mean() - am.mean():+.2f}"]
     assert ret["FetchReach"][3] == f"{p:.3g}"
-    assert ret["FetchReach"][4].startswith("not better")
+    assert ret["FetchReach"][4].startswith("worse")
     # FetchPush: WGCSL's two finished seeds are the only rival
     wg = np.array(FINAL[("FetchPush", "wgcsl")]["discounted_return"][:2])
     gp = np.array(FINAL[("FetchPush", "gofar")]["discounted_return"])

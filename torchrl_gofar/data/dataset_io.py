@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from torchrl_gofar._machine import machine_description
 from torchrl_gofar.data.dataset_format import (
     _DISK_FULL,
     _OLD_MARK,
@@ -170,6 +171,7 @@ def _file_metadata(ds: EpisodicDataset, tensors: dict, checksum: str, tree_files
         "seeds": meta.get("seeds"),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "versions": _package_versions(),
+        "machine": machine_description(),
         "metadata": meta,
         "tensors": tensors,
         "tree_files": tree_files,

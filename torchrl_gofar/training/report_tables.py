@@ -390,8 +390,10 @@ def gofar_against_best_other(summary: Summary, metric: str) -> list[str]:
             rival = pick(rivals, key=lambda a: table[(task, a)].mean)
             g, o = table[(task, label)], table[(task, rival)]
             p = welch_t_test(g.mean, g.std, g.n, o.mean, o.std, o.n).p
-            better = (g.mean > o.mean) == higher and g.mean != o.mean
-            verdict = "better" if better else "not better"
+            if g.mean == o.mean:
+                verdict = "level"
+            else:
+                verdict = "better" if (g.mean > o.mean) == higher else "worse"
             if math.isfinite(p):
                 verdict += ", significant" if p < SIGNIFICANCE_LEVEL else ", not significant"
             lines.append(

@@ -182,7 +182,7 @@ class Run:
             return None
         threads = m.get("torch_threads")
         return (
-            f"{m.get('processor', '?')}, {m.get('cpu_count', '?')} cores, "
+            f"{m.get('cpu_model') or m.get('processor', '?')}, {m.get('cpu_count', '?')} cores, "
             f"{threads} torch thread{'s' if threads != 1 else ''}, {m.get('device', '?')}, "
             f"torch {m.get('torch', '?')}"
         )

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import random
 import time
 from collections.abc import Callable, Mapping
@@ -38,6 +36,7 @@ import torch
 from torchrl.modules import MLP
 from tqdm.auto import tqdm
 
+from torchrl_gofar._machine import machine_description
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
 from torchrl_gofar.evaluation import METRICS, evaluate
@@ -491,9 +490,7 @@ class Trainer:
             },
             "metrics": {k: final_eval[k] for k in EVAL_COLUMNS[3:]},
             "machine": {
-                "platform": platform.platform(),
-                "processor": platform.processor() or platform.machine(),
-                "cpu_count": os.cpu_count(),
+                **machine_description(),
                 "torch_threads": torch.get_num_threads(),
                 "torch": torch.__version__,
                 "device": str(self.device),

@@ -54,6 +54,10 @@ case "${STAGE:-gofar}" in
       case $t in
         FetchReach|DClawTurn)
           [ -e datasets/$t-random-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --workers 1 --out datasets/$t-random-1M ;;
+        HandReach)  # its expert's IK runs in OpenBLAS, whose kernels differ per CPU: the committed
+          # checksum is the SkylakeX (AVX512) kernels' (docs/data.md)
+          [ -e datasets/$t-mix-1M ] || OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-SkylakeX} python -u recipes/collect.py \
+            --task $t --transitions 1000000 --mixture expert=0.1 random=0.9 --workers 1 --out datasets/$t-mix-1M ;;
         *)
           [ -e datasets/$t-mix-1M ] || python -u recipes/collect.py --task $t --transitions 1000000 --mixture expert=0.1 random=0.9 --workers 1 --out datasets/$t-mix-1M ;;
       esac
