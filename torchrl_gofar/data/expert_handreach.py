@@ -46,7 +46,11 @@ read from ``envs/shadow_dexterous_hand/{reach,hand_env}.py`` and
    without it the wrist sags 0.08 rad and success drops to 0).
 
 It is a plan to the final joint configuration, re-solved every step from the
-observed state (closed loop). Measured with one torch thread by::
+observed state (closed loop). Its linear algebra (numpy's ``@`` and
+``np.linalg.solve``) runs in OpenBLAS, whose kernels differ per CPU family, and
+the closed loop amplifies their rounding: the same seed gives other episodes
+under ``OPENBLAS_CORETYPE=Haswell`` than under ``SkylakeX``. The committed
+``HandReach-mix-1M`` is the ``SkylakeX`` kernels' (``docs/data.md``). Measured with one torch thread by::
 
     python benchmarks/handreach_expert.py --episodes 200 --seed 0 --num-envs 2
 
