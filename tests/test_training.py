@@ -193,9 +193,13 @@ def test_per_task_defaults_follow_the_paper():
     assert algo("ddpg", "FetchReach")["relabel_ratio"] == 0.2  # tables 4-6
     assert algo("ddpg", "FetchPush")["relabel_ratio"] == 0.5
     assert algo("ddpg", "FetchReach", relabel_ratio=0.7)["relabel_ratio"] == 0.7  # explicit wins
-    assert algo("am", "FetchReach")["goal_chaining"] is True  # G.1
-    assert algo("am", "FetchPush")["goal_chaining"] is False
-    assert algo("am", "FetchPickAndPlace")["goal_chaining"] is False
+    # AM chains on every task by default, as the public code; "paper" is G.1's per-task text
+    for task in ("FetchReach", "FetchPush", "FetchPickAndPlace", "DClawTurn"):
+        assert algo("am", task)["goal_chaining"] is True
+    assert algo("am", "FetchReach", goal_chaining="paper")["goal_chaining"] is True
+    for task in ("FetchPush", "FetchPickAndPlace", "FetchSlide"):
+        assert algo("am", task, goal_chaining="paper")["goal_chaining"] is False
+    assert algo("am", "FetchPush", goal_chaining=False)["goal_chaining"] is False
     assert algo("am", "DClawTurn")["relabel_ratio"] == 1.0
     cfg = resolve_config({"task": {"name": "FetchPush"}})
     assert cfg["dataset"]["composition"] == "mixture"  # G.3

@@ -300,14 +300,14 @@ _DDPG_TASKS = {
     "FetchReach": {"relabel_ratio": 0.2},
     "DClawTurn": {"relabel_ratio": 0.2},
 }
-# AM: goal chaining off for Push, PickAndPlace and Slide (G.1); ratio 1.0 on D'ClawTurn
+# AM: ratio 1.0 on D'ClawTurn; goal chaining on everywhere, as in the public code (which
+# produced the paper's numbers and has no switch); goal_chaining="paper" takes G.1's text,
+# which says chaining was removed on the three tasks below
 _AM_TASKS = {
     "*": {"relabel_ratio": 0.5, "goal_chaining": True},
-    "FetchPush": {"goal_chaining": False},
-    "FetchPickAndPlace": {"goal_chaining": False},
-    "FetchSlide": {"goal_chaining": False},
     "DClawTurn": {"relabel_ratio": 1.0},
 }
+AM_UNCHAINED_IN_PAPER = ("FetchPush", "FetchPickAndPlace", "FetchSlide")
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {}
 
@@ -357,6 +357,8 @@ def resolve_params(name: str, task: str, params: Mapping[str, Any] | None = None
     for key, value in {**spec.per_task.get("*", {}), **spec.per_task.get(task, {})}.items():
         if given.get(key) is None:  # the task default applies unless set explicitly
             out[key] = value
+    if out.get("goal_chaining") == "paper":  # G.1's per-task choice, resolved here
+        out["goal_chaining"] = task not in AM_UNCHAINED_IN_PAPER
     check(out, ALGORITHM_RULES, prefix=f"{name}.")  # types and ranges: training/schema.py
     out["name"] = name
     return out

@@ -137,7 +137,8 @@ ALGORITHM_RULES: dict[str, Callable[[Any], str | None]] = {
     "max_weight": _max_weight,
     "divergence": _divergence,
     "delay_value": _flag,
-    "goal_chaining": Choice((True, False, None)),  # null: the task's (G.1)
+    # null: the public code's (on); "paper": G.1's (off on Push / PickAndPlace / Slide)
+    "goal_chaining": Choice((True, False, None, "paper")),
     "chain_target": Choice(("public", "next_q", "td")),
     "probabilistic": _flag,
     "discriminator_normalized": _flag,

@@ -27,8 +27,8 @@
 #                   3 seeds, bf16 + compile, root runs/wgcsl_policy, summaries to
 #                   docs/results/wgcsl_policy_advantage (evidence: the form explains WGCSL's
 #                   FetchPush gap to the paper)
-#   STAGE=noisy_expert  GCSL, GoFAR, WGCSL on FetchPickAndPlace with the expert part's actions
-#                   noised (NOISE=0.2; summaries to docs/results/noisy_expert02)
+#   STAGE=noisy_expert  GCSL, GoFAR, WGCSL (NOISY_ALGORITHMS=...; ddpg too) on FetchPickAndPlace
+#                   with the expert part's actions noised (NOISE=0.2; summaries to docs/results/noisy_expert02)
 #   STAGE=long      GoFAR (gofar_paper) at the paper's 400k updates on FetchPush, one seed
 #                   (summaries to docs/results/long_400k)
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
@@ -108,10 +108,12 @@ case "${STAGE:-gofar}" in
     [ -e $d ] || python -u recipes/collect.py --task FetchPickAndPlace --transitions 1000000 \
       --mixture expert=0.1 random=0.9 --expert-noise $n --workers 1 --out $d
     for a in ${NOISY_ALGORITHMS:-gcsl gofar_paper wgcsl}; do
-      case $a in gcsl) extra="";; *) extra="precision=bf16 compile=true";; esac
+      # (NOISY_ALGORITHMS=ddpg: does DDPG's over-estimation of out-of-data actions shrink
+      # on the wider expert actions? bf16 and one seed per process, as in the comparison)
+      case $a in gcsl) extra="" st=3;; ddpg) extra="precision=bf16" st=1;; *) extra="precision=bf16 compile=true" st=3;; esac
       python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/noisy_expert$n \
         --summaries docs/results/noisy_expert${n/./} --seeds 0 1 2 --jobs $JOBS --algorithms $a \
-        --tasks FetchPickAndPlace --dataset FetchPickAndPlace=$d --stack 3 -- $budget $extra
+        --tasks FetchPickAndPlace --dataset FetchPickAndPlace=$d --stack $st -- $budget $extra
     done ;;
   long)  # item 6: GoFAR at the paper's 400k updates, FetchPush, seed 0 (one process, ~2.5-4.5 h
     # here: start it first in a session; runs/ is not committed, so it must finish within one)
