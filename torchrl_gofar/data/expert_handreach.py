@@ -50,7 +50,8 @@ observed state (closed loop). Its linear algebra (numpy's ``@`` and
 ``np.linalg.solve``) runs in OpenBLAS, whose kernels differ per CPU family, and
 the closed loop amplifies their rounding: the same seed gives other episodes
 under ``OPENBLAS_CORETYPE=Haswell`` than under ``SkylakeX``. The committed
-``HandReach-mix-1M`` is the ``SkylakeX`` kernels' (``docs/data.md``). Measured with one torch thread by::
+``HandReach-mix-1M`` is the ``SkylakeX`` kernels' (``docs/data.md``).
+Measured with one torch thread by::
 
     python benchmarks/handreach_expert.py --episodes 200 --seed 0 --num-envs 2
 
