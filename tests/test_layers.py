@@ -15,6 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_gofar"
 #: layer rank of each top-level part of the package (lower: more basic)
 RANKS = {
     "_atomic": 0,
+    "_machine": 0,  # the CPU and kernel levels, recorded by data and training
     "goal_sources": 0,
     "divergences": 0,
     "divergence_checks": 0,
