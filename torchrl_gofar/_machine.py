@@ -44,12 +44,11 @@ def _openblas_core() -> str | None:
     episodes differ between ``OPENBLAS_CORETYPE=Haswell`` and ``SkylakeX`` on one machine.
     """
     import ctypes
-    import glob
 
     import numpy as np
 
     libs_dir = Path(np.__file__).parent.parent / "numpy.libs"
-    for lib_path in sorted(glob.glob(str(libs_dir / "*openblas*"))):
+    for lib_path in sorted(libs_dir.glob("*openblas*")):
         try:
             lib = ctypes.CDLL(lib_path)
         except OSError:
