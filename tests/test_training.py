@@ -127,6 +127,21 @@ def test_finished_run_resumes_as_a_no_op_and_refuses_overwrite(cache, tmp_path):
         train(changed, log=lambda *_: None)
 
 
+def test_label_names_the_run_in_reports_and_may_change_on_resume(cache, tmp_path):
+    from torchrl_gofar.training.runs import find_runs
+
+    cfg = tiny(cache, tmp_path / "runs" / "FetchReach" / "gofar" / "seed0", label="GoFAR (KL, x)")
+    train(cfg, log=lambda *_: None)
+    (run,) = find_runs(tmp_path / "runs")
+    assert run.label == run.display == "GoFAR (KL, x)"
+    messages = []
+    train({**cfg, "label": "renamed", "resume": True}, log=messages.append)  # a name only
+    assert "already finished" in messages[0]
+    for bad in (3, "  ", ["a"]):
+        with pytest.raises(ConfigError, match="label must be a non-empty string or null"):
+            resolve_config({"label": bad})
+
+
 def test_dataset_of_another_task_is_refused(cache, tmp_path):
     push = tmp_path / "push"
     collect("FetchPush", "random", num_episodes=2, num_workers=0, progress=False, path=push)

@@ -55,6 +55,9 @@ log:
 run_dir: runs/${task.name}/${algorithm.name}/seed${seed}
 resume: false              # true: continue run_dir from its last checkpoint
 progress: true
+# the run's name in recipes/report.py's tables and plots (verbatim); null: the
+# algorithm's, with the settings that set it apart where two runs of it would clash
+label: null
 
 hydra:
   run:

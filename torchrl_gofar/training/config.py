@@ -49,6 +49,7 @@ RESUMABLE_CHANGES = (
     "fast_path",
     "num_threads",
     "compile",
+    "label",  # the run's name in reports only
 )
 
 

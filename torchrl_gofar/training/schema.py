@@ -81,6 +81,12 @@ def _flag(value: Any) -> str | None:
     return None if isinstance(value, bool) else "must be true or false"
 
 
+def _label(value: Any) -> str | None:
+    if value is None or (isinstance(value, str) and value.strip()):
+        return None
+    return "must be a non-empty string or null"
+
+
 def _widths(value: Any) -> str | None:
     ok = isinstance(value, (list, tuple)) and len(value) > 0
     ok = ok and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in value)
@@ -178,6 +184,7 @@ CONFIG_RULES: dict[str, Callable[[Any], str | None]] = {
     "resume": _flag,
     "progress": _flag,
     "compile": _flag,
+    "label": _label,
 }
 
 

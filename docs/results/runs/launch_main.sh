@@ -31,6 +31,8 @@
 #                   with the expert part's actions noised (NOISE=0.2; summaries to docs/results/noisy_expert02)
 #   STAGE=long      GoFAR (gofar_paper) at the paper's 400k updates on FetchPush, one seed
 #                   (summaries to docs/results/long_400k)
+#   STAGE=dclaw_her GoFAR (gofar_paper) with hindsight relabelling (RATIO=0.2) on DClawTurn
+#                   (summaries to docs/results/dclaw_her): does relabelling close its gap to DDPG?
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
 #                   GoFAR's public-code profile (gofar) that they are variants of
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
@@ -98,10 +100,20 @@ case "${STAGE:-gofar}" in
     # (FetchPush / FetchPickAndPlace: the issue-10 runs at this budget, committed here)
     $sweep --algorithms gofar gofar_her gofar_binary gofar_kl --tasks $manip \
       $data --stack 3 -- $budget precision=bf16 compile=true
-    # GoFAR (KL) with the public code's unstable form (its own root: the same run names)
+    # GoFAR (KL) with the public code's unstable form (its own root: the same run names; it
+    # diverges within ~100 updates, fp32 too: the semi-gradient dual drives V up until
+    # log(mean(exp(.))) underflows to log 0; results.md#gofar-kl)
     python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
       --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
-      --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public ;;
+      --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public \
+      'label="GoFAR (KL, public form)"' ;;
+  dclaw_her)  # evidence for the DClawTurn gap (DDPG 0.92, GoFAR 0.05): the comparison's GoFAR
+    # (gofar_paper, no relabelling) with hindsight relabelling at DDPG's DClawTurn rate
+    # (RATIO, default 0.2), 3 seeds stacked; summaries to docs/results/dclaw_her
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/dclaw_her \
+      --summaries docs/results/dclaw_her --seeds 0 1 2 --jobs $JOBS --algorithms gofar_paper \
+      --tasks DClawTurn --dataset DClawTurn=$(dataset_of DClawTurn) --stack 3 -- $budget \
+      precision=bf16 compile=true algorithm.relabel_ratio=${RATIO:-0.2} ;;
   noisy_expert)  # evidence for the FetchPickAndPlace gap: the same mixture with the scripted
     # expert's actions noised (std ${NOISE:-0.2}); do GCSL / WGCSL lose more than GoFAR?
     n=${NOISE:-0.2}; d=datasets/FetchPickAndPlace-mixnoise${n/./}-1M
