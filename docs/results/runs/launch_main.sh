@@ -10,9 +10,8 @@
 #   STAGE=datasets  collect the six 1M datasets (G.3) into datasets/
 #   STAGE=gofar     GoFAR, 3 seeds stacked per process, bf16 + compile (fast path)
 #   STAGE=baselines WGCSL (bf16 + compile: equal in results, docs/performance.md), GCSL
-#                   (3 seeds stacked per process), DDPG (fp32 on FetchPush, bf16 elsewhere
-#                   after its bf16 check) and AM (fp32: bf16 not checked yet), one seed per
-#                   process, on the fast path
+#                   (3 seeds stacked per process), DDPG and AM (fp32 on FetchPush, bf16
+#                   elsewhere after their bf16 checks), one seed per process, on the fast path
 #   STAGE=bf16_checks  DDPG and AM (CHECK="ddpg am") in bf16 on FetchPush, 3 seeds, the
 #                   comparison's budget (summaries to docs/results/bf16_check_<algorithm>):
 #                   AM is the costliest baseline (5.6 GFLOP per update, 10 random actions;
@@ -80,7 +79,12 @@ case "${STAGE:-gofar}" in
                 [ $t = FetchPush ] && p=fp32 || p=bf16
                 $sweep --algorithms ddpg --tasks $t --dataset $t=$(dataset_of $t) --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-$p}
               done ;;
-        am) $sweep --algorithms am --tasks $TASKS $data --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-fp32} ;;
+        # AM likewise: fp32 on FetchPush, bf16 elsewhere since its bf16 check (docs/performance.md:
+        # bf16 collected more return there, p = 0.018, so bf16 can only flatter AM elsewhere)
+        am) for t in $TASKS; do
+              [ $t = FetchPush ] && p=fp32 || p=bf16
+              $sweep --algorithms am --tasks $t --dataset $t=$(dataset_of $t) --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-$p}
+            done ;;
         *) echo "unknown baseline $a" >&2; exit 2 ;;
       esac
     done ;;
