@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
 import torch
 import yaml
 
-from torchrl_gofar.training import Trainer
+from torchrl_gofar.training import load_trained
 
 ACTOR_CRITICS = ("ddpg", "am")
 
@@ -54,12 +53,7 @@ def main() -> None:
     if not final_path.is_file():
         parser.error(f"{args.run_dir} has no final.json: the run is not finished")
     final = json.loads(final_path.read_text())
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
-        cfg.update(precision="fp32", log={"backend": "none", "every": 100})
-        t = Trainer(cfg, log=lambda *_: None)
-        state = torch.load(args.run_dir / "checkpoints" / "last.pt", weights_only=True)
-        t.algorithm.load_training_state(state["algorithm"])
+    with load_trained(args.run_dir) as t:
         loss, data = t.algorithm.loss, t.dataset.data
         actor, actor_params = loss.actor_network, loss.actor_network_params
         critic, critic_params = _critic(loss)
@@ -86,7 +80,7 @@ def main() -> None:
             q_pi, q_a = q_of(batch, pi), q_of(batch, a)
     realised = final["metrics"]["discounted_return"] - sum(gamma**k for k in range(horizon))
     print(
-        f"{args.run_dir} ({algorithm}, update {state['update']}): "
+        f"{args.run_dir} ({algorithm}, update {t.update_count}): "
         f"critic's value of its policy at the {len(first)} initial states {q0.mean():.2f}, "
         f"realised in the final evaluation {realised:.2f} "
         f"(success {final['metrics']['success_rate']:.2f}); on {args.samples} dataset transitions "

@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
 import torch
 import yaml
 
 from torchrl_gofar.evaluation import evaluate
-from torchrl_gofar.training import Trainer
+from torchrl_gofar.training import load_trained
 
 
 def main() -> None:
@@ -45,12 +44,7 @@ def main() -> None:
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         e = cfg["eval"]
         episodes = args.episodes or e["final_episodes"]
-        with tempfile.TemporaryDirectory() as tmp:
-            cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
-            cfg.update(precision="fp32", log={"backend": "none", "every": 100})
-            t = Trainer(cfg, log=lambda *_: None)
-            state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
-            t.algorithm.load_training_state(state["algorithm"])
+        with load_trained(run_dir) as t:
             with torch.no_grad():  # the trainer's final evaluation: same seed, same batching
                 result = evaluate(
                     t.algorithm.policy,

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
 import torch
 import yaml
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_gofar.training import Trainer
+from torchrl_gofar.training import load_trained
 
 SATURATED = 0.9
 
@@ -34,12 +33,7 @@ SATURATED = 0.9
 def _actions(run_dir: Path, samples: int, seed: int) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """The run's config, its policy's actions and the data's on ``samples`` transitions."""
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
-        cfg.update(precision="fp32", log={"backend": "none", "every": 100})
-        t = Trainer(cfg, log=lambda *_: None)
-        state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
-        t.algorithm.load_training_state(state["algorithm"])
+    with load_trained(run_dir) as t:
         data = t.dataset.data
         gen = torch.Generator().manual_seed(seed)
         rows = torch.randint(0, data.shape[0], (samples,), generator=gen)

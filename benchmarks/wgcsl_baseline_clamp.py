@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import tempfile
 
 import torch
 import yaml
 
-from torchrl_gofar.training import Trainer
+from torchrl_gofar.training import load_trained
 
 
 def main() -> None:
@@ -31,12 +30,8 @@ def main() -> None:
     cfg = yaml.safe_load(open(f"{args.run_dir}/config.yaml"))
     if cfg["algorithm"]["name"] != "wgcsl":
         parser.error(f"{args.run_dir} is a {cfg['algorithm']['name']} run, not wgcsl")
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
-        cfg.update(precision="fp32", log={"backend": "none", "every": 100})
-        t = Trainer(cfg, log=lambda *_: None)
-        state = torch.load(f"{args.run_dir}/checkpoints/last.pt", weights_only=True)
-        t.algorithm.load_training_state(state["algorithm"])
+    with load_trained(args.run_dir) as t:
+        update = t.update_count
         loss, gamma = t.algorithm.loss, cfg["algorithm"]["gamma"]
         low, cap = -1.0 / (1.0 - gamma), cfg["algorithm"]["max_weight"]
         positive, change, largest = [], [], []
@@ -52,7 +47,7 @@ def main() -> None:
             change.append(((w - w_clamped).abs().mean() / w.mean()).item())
             largest.append(v.max().item())
     print(
-        f"{args.run_dir} at update {state['update']}, {args.batches} batches of "
+        f"{args.run_dir} at update {update}, {args.batches} batches of "
         f"{cfg['batch_size']}: Q(s, pi(s)) > 0 for {statistics.mean(positive):.1%} "
         f"(largest {max(largest):.3f}); the clamp changes the weights by "
         f"{statistics.mean(change):.2%} of their mean"

@@ -142,6 +142,31 @@ def test_label_names_the_run_in_reports_and_may_change_on_resume(cache, tmp_path
             resolve_config({"label": bad})
 
 
+def test_load_trained_gives_the_checkpoints_policy_and_writes_nothing(cache, tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_gofar.training import load_trained
+
+    run = tmp_path / "run"
+    cfg = tiny(cache, run)
+    train(cfg, log=lambda *_: None)
+    before = sorted(p.relative_to(run) for p in run.rglob("*"))
+    saved = _params(run)
+    with load_trained(run) as t:
+        assert t.update_count == 6 and str(t.run_dir) != str(run)
+        loaded = t.algorithm.state_dict()
+        assert all(torch.equal(loaded[k], v) for k, v in saved.items())
+        obs = torch.zeros(3, t.task.obs_dim)
+        goal = torch.zeros(3, t.task.goal_dim)
+        td = TensorDict({"observation": obs, "desired_goal": goal}, batch_size=[3])
+        assert t.algorithm.policy(td).get("action").shape == (3, t.task.action_dim)
+    assert sorted(p.relative_to(run) for p in run.rglob("*")) == before
+    with pytest.raises(FileNotFoundError, match="checkpoints/last.pt"):
+        (run / CHECKPOINT).unlink()
+        with load_trained(run):
+            pass
+
+
 def test_dataset_of_another_task_is_refused(cache, tmp_path):
     push = tmp_path / "push"
     collect("FetchPush", "random", num_episodes=2, num_workers=0, progress=False, path=push)

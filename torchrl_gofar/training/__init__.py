@@ -22,7 +22,14 @@ from torchrl_gofar.training.config import (
 )
 from torchrl_gofar.training.datasets import collect_composition, prepare_dataset
 from torchrl_gofar.training.stacked import train_stacked
-from torchrl_gofar.training.trainer import EVAL_COLUMNS, RunDiverged, RunError, Trainer, train
+from torchrl_gofar.training.trainer import (
+    EVAL_COLUMNS,
+    RunDiverged,
+    RunError,
+    Trainer,
+    load_trained,
+    train,
+)
 
 __all__ = [
     "ALGORITHMS",
@@ -39,6 +46,7 @@ __all__ = [
     "build_algorithm",
     "collect_composition",
     "display_name",
+    "load_trained",
     "prepare_dataset",
     "relabel_options",
     "resolve_config",

@@ -23,11 +23,12 @@ checks in :mod:`~torchrl_gofar.training.checkpoints`; this module holds the
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -561,3 +562,39 @@ def train(
             :attr:`Trainer.on_evaluation`); the final one is the returned ``final.json``.
     """
     return Trainer(config, log=log, on_evaluation=on_evaluation).run()
+
+
+@contextlib.contextmanager
+def load_trained(run_dir: str | Path) -> Iterator[Trainer]:
+    """The :class:`Trainer` of a run in ``run_dir`` with its last checkpoint's weights.
+
+    For diagnostics of trained runs (``benchmarks/critic_optimism.py``,
+    ``policy_actions.py``, ...): the run's ``config.yaml`` rebuilds its dataset,
+    task and networks, eager and in fp32 (one seed: a stacked run's per-seed
+    directory loads as a single run), and ``checkpoints/last.pt`` fills them in;
+    ``update_count`` is the checkpoint's. Nothing is written into ``run_dir``:
+    the trainer works in a temporary directory, removed on exit.
+
+    Raises:
+        FileNotFoundError: ``run_dir`` has no ``config.yaml`` or no checkpoint.
+    """
+    import tempfile
+
+    import yaml
+
+    run_dir = Path(run_dir)
+    config, checkpoint = run_dir / "config.yaml", run_dir / CHECKPOINT
+    for path in (config, checkpoint):
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{run_dir} has no {path.relative_to(run_dir)}: not a trained run"
+            )
+    cfg = yaml.safe_load(config.read_text())
+    state = torch.load(checkpoint, weights_only=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
+        cfg.update(precision="fp32", log={"backend": "none", "every": 100})
+        trainer = Trainer(cfg, log=lambda *_: None)
+        trainer.algorithm.load_training_state(state["algorithm"])
+        trainer.update_count = int(state["update"])
+        yield trainer
