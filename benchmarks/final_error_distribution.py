@@ -20,7 +20,6 @@ import json
 from pathlib import Path
 
 import torch
-import yaml
 
 from torchrl_gofar.evaluation import evaluate
 from torchrl_gofar.training import load_trained
@@ -41,17 +40,16 @@ def main() -> None:
         final = run_dir / "final.json"
         if not final.exists():
             parser.error(f"{run_dir} has no final.json: not a finished run")
-        cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-        e = cfg["eval"]
-        episodes = args.episodes or e["final_episodes"]
         with load_trained(run_dir) as t:
+            e = t.cfg["eval"]
+            episodes = args.episodes or e["final_episodes"]
             with torch.no_grad():  # the trainer's final evaluation: same seed, same batching
                 result = evaluate(
                     t.algorithm.policy,
                     t.task.name,
                     episodes=episodes,
                     seed=e["seed"],
-                    gamma=cfg["algorithm"]["gamma"],
+                    gamma=t.cfg["algorithm"]["gamma"],
                     num_envs=e["num_envs"],
                 )
         d = result.final_distance.to(torch.float64)

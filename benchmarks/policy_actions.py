@@ -22,7 +22,6 @@ import json
 from pathlib import Path
 
 import torch
-import yaml
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_gofar.training import load_trained
@@ -30,9 +29,8 @@ from torchrl_gofar.training import load_trained
 SATURATED = 0.9
 
 
-def _actions(run_dir: Path, samples: int, seed: int) -> tuple[dict, torch.Tensor, torch.Tensor]:
-    """The run's config, its policy's actions and the data's on ``samples`` transitions."""
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+def _actions(run_dir: Path, samples: int, seed: int) -> tuple[str, torch.Tensor, torch.Tensor]:
+    """The run's algorithm, its policy's actions and the data's on ``samples`` transitions."""
     with load_trained(run_dir) as t:
         data = t.dataset.data
         gen = torch.Generator().manual_seed(seed)
@@ -40,7 +38,7 @@ def _actions(run_dir: Path, samples: int, seed: int) -> tuple[dict, torch.Tensor
         batch = data.select("observation", "desired_goal", "action")[rows]
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             pi = t.algorithm.policy(batch.clone(False)).get("action")
-    return cfg, pi, batch.get("action")
+    return t.cfg["algorithm"]["name"], pi, batch.get("action")
 
 
 def main() -> None:
@@ -60,9 +58,9 @@ def main() -> None:
         if not final_path.is_file():
             parser.error(f"{run_dir} has no final.json: the run is not finished")
         success = json.loads(final_path.read_text())["metrics"]["success_rate"]
-        cfg, pi, a = _actions(run_dir, args.samples, args.seed)
+        algorithm, pi, a = _actions(run_dir, args.samples, args.seed)
         print(
-            f"| {run_dir} | {cfg['algorithm']['name']} | {success:.2f} "
+            f"| {run_dir} | {algorithm} | {success:.2f} "
             f"| {pi.abs().mean():.3f} | {a.abs().mean():.3f} "
             f"| {(pi.abs() > SATURATED).float().mean():.1%} "
             f"| {(a.abs() > SATURATED).float().mean():.1%} "
