@@ -73,18 +73,15 @@ case "${STAGE:-gofar}" in
         # DDPG and AM one seed per process: stacking gains them nothing (member-updates/s,
         # docs/performance.md: DDPG 23.0 single vs 21.6 stacked, AM 5.4 vs 5.1), and a
         # shorter process loses less to an interrupted session (runs/ is not committed)
-        # DDPG: fp32 on FetchPush (trained first), bf16 elsewhere since its bf16 check
-        # (docs/performance.md); DDPG_PRECISION overrides both
-        ddpg) for t in $TASKS; do
+        # DDPG and AM: fp32 on FetchPush (trained first), bf16 elsewhere since their bf16
+        # checks (docs/performance.md: level for DDPG; more return for AM, p = 0.018, so bf16
+        # can only flatter AM elsewhere); DDPG_PRECISION / AM_PRECISION override both,
+        # DDPG_STACK / AM_STACK the seeds per process
+        ddpg|am) u=${a^^}; precision_var=${u}_PRECISION; stack_var=${u}_STACK
+              for t in $TASKS; do
                 [ $t = FetchPush ] && p=fp32 || p=bf16
-                $sweep --algorithms ddpg --tasks $t --dataset $t=$(dataset_of $t) --stack ${DDPG_STACK:-1} -- $budget precision=${DDPG_PRECISION:-$p}
+                $sweep --algorithms $a --tasks $t --dataset $t=$(dataset_of $t) --stack ${!stack_var:-1} -- $budget precision=${!precision_var:-$p}
               done ;;
-        # AM likewise: fp32 on FetchPush, bf16 elsewhere since its bf16 check (docs/performance.md:
-        # bf16 collected more return there, p = 0.018, so bf16 can only flatter AM elsewhere)
-        am) for t in $TASKS; do
-              [ $t = FetchPush ] && p=fp32 || p=bf16
-              $sweep --algorithms am --tasks $t --dataset $t=$(dataset_of $t) --stack ${AM_STACK:-1} -- $budget precision=${AM_PRECISION:-$p}
-            done ;;
         *) echo "unknown baseline $a" >&2; exit 2 ;;
       esac
     done ;;
