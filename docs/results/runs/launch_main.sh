@@ -34,6 +34,12 @@
 #                   (summaries to docs/results/dclaw_her): does relabelling close its gap to DDPG?
 #   STAGE=ablations GoFAR (HER), (Binary), (KL) on the Fetch manipulation tasks, beside
 #                   GoFAR's public-code profile (gofar) that they are variants of
+#   STAGE=kl_fullgrad  GoFAR (KL) with the full dual gradient (algorithm.delay_value=false) on
+#                   $TASKS (default FetchPush), 3 seeds, summaries to docs/results/kl_fullgrad:
+#                   does the KL collapse go away without the public code's delayed target?
+#   STAGE=binary_paper GoFAR (Binary) in the paper's profile (gofar_paper, variant gofar_binary)
+#                   on $TASKS (default FetchPush), 3 seeds, summaries to docs/results/binary_paper:
+#                   is Binary's lead over the discriminator reward a property of the profile?
 # JOBS=N processes at once (default: the cores), THREADS=N torch threads each (default:
 # cores / JOBS); TASKS="..." a subset of the six tasks; DRY=1 prints the commands only.
 set -euo pipefail
@@ -41,6 +47,7 @@ cd "$(dirname "$0")/../../.." && . .venv/bin/activate
 JOBS=${JOBS:-$(nproc)}
 default_tasks="FetchReach FetchPush FetchPickAndPlace FetchSlide HandReach DClawTurn"
 [ "${STAGE:-}" = wgcsl_policy ] && default_tasks="FetchPush FetchPickAndPlace"
+case "${STAGE:-}" in kl_fullgrad|binary_paper) default_tasks=FetchPush;; esac
 TASKS=${TASKS:-$default_tasks}
 dataset_of() {  # a task's G.3 dataset: 1M random, or 100k expert + 900k random
   case $1 in FetchReach|DClawTurn) echo datasets/$1-random-1M;; *) echo datasets/$1-mix-1M;; esac
@@ -108,6 +115,17 @@ case "${STAGE:-gofar}" in
       --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
       --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public \
       'label="GoFAR (KL, public form)"' ;;
+  kl_fullgrad)  # GoFAR (KL) without the delayed target: V's level gets the gradient gamma - 1
+    # from the linear term as well as the exp term's pull, so V cannot run away (results.md#gofar-kl)
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/kl_fullgrad \
+      --summaries docs/results/kl_fullgrad --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl --tasks $TASKS \
+      $data --stack 3 -- $budget precision=bf16 compile=true algorithm.delay_value=false \
+      'label="GoFAR (KL, full gradient)"' ;;
+  binary_paper)  # the task reward in place of the discriminator, in the comparison's GoFAR profile
+    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/binary_paper \
+      --summaries docs/results/binary_paper --seeds 0 1 2 --jobs $JOBS --algorithms gofar_paper --tasks $TASKS \
+      $data --stack 3 -- $budget precision=bf16 compile=true algorithm.variant=gofar_binary \
+      'label="GoFAR (Binary, paper profile)"' ;;
   dclaw_her)  # evidence for the DClawTurn gap (DDPG 0.92, GoFAR 0.05): the comparison's GoFAR
     # (gofar_paper, no relabelling) with hindsight relabelling at DDPG's DClawTurn rate
     # (RATIO, default 0.2), 3 seeds stacked; summaries to docs/results/dclaw_her
