@@ -580,8 +580,6 @@ def load_trained(run_dir: str | Path) -> Iterator[Trainer]:
     """
     import tempfile
 
-    import yaml
-
     run_dir = Path(run_dir)
     config, checkpoint = run_dir / "config.yaml", run_dir / CHECKPOINT
     for path in (config, checkpoint):
@@ -589,12 +587,13 @@ def load_trained(run_dir: str | Path) -> Iterator[Trainer]:
             raise FileNotFoundError(
                 f"{run_dir} has no {path.relative_to(run_dir)}: not a trained run"
             )
-    cfg = yaml.safe_load(config.read_text())
-    state = torch.load(checkpoint, weights_only=True)
+    cfg = _load_yaml(config)
     with tempfile.TemporaryDirectory() as tmp:
         cfg.update(run_dir=tmp, resume=False, progress=False, compile=False, seeds=None)
         cfg.update(precision="fp32", log={"backend": "none", "every": 100})
         trainer = Trainer(cfg, log=lambda *_: None)
+        # the checkpoint reader's checks (damaged file, code objects), on the trainer's device
+        state = read_checkpoint(checkpoint, trainer.device)
         trainer.algorithm.load_training_state(state["algorithm"])
         trainer.update_count = int(state["update"])
         yield trainer
