@@ -55,7 +55,12 @@ dataset_of() {  # a task's G.3 dataset: 1M random, or 100k expert + 900k random
 data=""  # the datasets of the tasks in $TASKS
 for t in $TASKS; do data="$data --dataset $t=$(dataset_of $t)"; done
 budget="updates=40000 eval.every=2000 eval.episodes=20 eval.final_episodes=100 checkpoint.every=2000 lr_schedule=cosine"
-sweep="python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main --summaries docs/results/runs --seeds 0 1 2 --jobs $JOBS"
+sweep_to() {  # ROOT SUMMARIES [recipes/sweep.py arguments]: a sweep into its own root and summaries
+  local root=$1 summaries=$2; shift 2
+  python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root "$root" --summaries "$summaries" "$@"
+}
+seeds3="--seeds 0 1 2 --jobs $JOBS"
+sweep="sweep_to runs/main docs/results/runs $seeds3"  # the comparison's runs
 case "${STAGE:-gofar}" in
   datasets)  # in the order of $TASKS; one worker (the other cores train)
     for t in $TASKS; do
@@ -94,13 +99,13 @@ case "${STAGE:-gofar}" in
     done ;;
   bf16_checks)
     for a in ${CHECK:-ddpg am}; do
-      python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/bf16_check_$a \
-        --summaries docs/results/bf16_check_$a --seeds 0 1 2 --jobs $JOBS --algorithms $a --tasks FetchPush \
+      sweep_to runs/bf16_check_$a docs/results/bf16_check_$a \
+        $seeds3 --algorithms $a --tasks FetchPush \
         --dataset FetchPush=datasets/FetchPush-mix-1M --stack 1 -- $budget precision=bf16
     done ;;
   wgcsl_policy)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/wgcsl_policy \
-      --summaries docs/results/wgcsl_policy_advantage --seeds 0 1 2 --jobs $JOBS --algorithms wgcsl --tasks $TASKS \
+    sweep_to runs/wgcsl_policy docs/results/wgcsl_policy_advantage \
+      $seeds3 --algorithms wgcsl --tasks $TASKS \
       $data --stack 3 -- $budget precision=bf16 compile=true algorithm.advantage=policy ;;
   ablations)
     manip=$(for t in $TASKS; do case $t in FetchPush|FetchPickAndPlace|FetchSlide) echo $t;; esac; done)
@@ -111,26 +116,26 @@ case "${STAGE:-gofar}" in
     # GoFAR (KL) with the public code's unstable form (its own root: the same run names; it
     # diverges within ~100 updates, fp32 too: the semi-gradient dual drives V up until
     # log(mean(exp(.))) underflows to log 0; results.md#gofar-kl)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/main/kl_public \
-      --summaries docs/results/runs/kl_public --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl \
+    sweep_to runs/main/kl_public docs/results/runs/kl_public \
+      $seeds3 --algorithms gofar_kl \
       --tasks $manip $data --stack 3 -- $budget precision=bf16 compile=true algorithm.divergence=kl_public \
       'label="GoFAR (KL, public form)"' ;;
   kl_fullgrad)  # GoFAR (KL) without the delayed target: V's level gets the gradient gamma - 1
     # from the linear term as well as the exp term's pull, so V cannot run away (results.md#gofar-kl)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/kl_fullgrad \
-      --summaries docs/results/kl_fullgrad --seeds 0 1 2 --jobs $JOBS --algorithms gofar_kl --tasks $TASKS \
+    sweep_to runs/kl_fullgrad docs/results/kl_fullgrad \
+      $seeds3 --algorithms gofar_kl --tasks $TASKS \
       $data --stack 3 -- $budget precision=bf16 compile=true algorithm.delay_value=false \
       'label="GoFAR (KL, full gradient)"' ;;
   binary_paper)  # the task reward in place of the discriminator, in the comparison's GoFAR profile
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/binary_paper \
-      --summaries docs/results/binary_paper --seeds 0 1 2 --jobs $JOBS --algorithms gofar_paper --tasks $TASKS \
+    sweep_to runs/binary_paper docs/results/binary_paper \
+      $seeds3 --algorithms gofar_paper --tasks $TASKS \
       $data --stack 3 -- $budget precision=bf16 compile=true algorithm.variant=gofar_binary \
       'label="GoFAR (Binary, paper profile)"' ;;
   dclaw_her)  # evidence for the DClawTurn gap (DDPG 0.92, GoFAR 0.05): the comparison's GoFAR
     # (gofar_paper, no relabelling) with hindsight relabelling at DDPG's DClawTurn rate
     # (RATIO, default 0.2), 3 seeds stacked; summaries to docs/results/dclaw_her
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/dclaw_her \
-      --summaries docs/results/dclaw_her --seeds 0 1 2 --jobs $JOBS --algorithms gofar_paper \
+    sweep_to runs/dclaw_her docs/results/dclaw_her \
+      $seeds3 --algorithms gofar_paper \
       --tasks DClawTurn --dataset DClawTurn=$(dataset_of DClawTurn) --stack 3 -- $budget \
       precision=bf16 compile=true algorithm.relabel_ratio=${RATIO:-0.2} ;;
   noisy_expert)  # evidence for the FetchPickAndPlace gap: the same mixture with the scripted
@@ -142,14 +147,14 @@ case "${STAGE:-gofar}" in
       # (NOISY_ALGORITHMS=ddpg: does DDPG's over-estimation of out-of-data actions shrink
       # on the wider expert actions? bf16 and one seed per process, as in the comparison)
       case $a in gcsl) extra="" st=3;; ddpg) extra="precision=bf16" st=1;; *) extra="precision=bf16 compile=true" st=3;; esac
-      python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/noisy_expert$n \
-        --summaries docs/results/noisy_expert${n/./} --seeds 0 1 2 --jobs $JOBS --algorithms $a \
+      sweep_to runs/noisy_expert$n docs/results/noisy_expert${n/./} \
+        $seeds3 --algorithms $a \
         --tasks FetchPickAndPlace --dataset FetchPickAndPlace=$d --stack $st -- $budget $extra
     done ;;
   long)  # item 6: GoFAR at the paper's 400k updates, FetchPush, seed 0 (one process, ~2.5-4.5 h
     # here: start it first in a session; runs/ is not committed, so it must finish within one)
-    python -u recipes/sweep.py ${DRY:+--dry-run} ${THREADS:+--threads $THREADS} --root runs/long \
-      --summaries docs/results/long_400k --seeds 0 --jobs 1 --algorithms gofar_paper --tasks FetchPush \
+    sweep_to runs/long docs/results/long_400k \
+      --seeds 0 --jobs 1 --algorithms gofar_paper --tasks FetchPush \
       --dataset FetchPush=datasets/FetchPush-mix-1M --stack 1 -- updates=400000 eval.every=20000 \
       eval.episodes=20 eval.final_episodes=100 checkpoint.every=10000 lr_schedule=cosine precision=bf16 compile=true ;;
   *) echo "unknown STAGE=$STAGE" >&2; exit 2 ;;
