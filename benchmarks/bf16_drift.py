@@ -37,12 +37,9 @@ def run(cfg: dict, updates: int, perturb: float = 0.0) -> dict[str, torch.Tensor
             for p in trainer.algorithm.parameters():
                 p.mul_(1 + perturb * torch.randn(p.shape, generator=g))
     torch.manual_seed(0)
-    step, algo = trainer.stepper, trainer.algorithm
     for k in range(updates):
-        for _ in range(algo.discriminator_due(k)):
-            step.discriminator_step(step.sample())
-        step.update(step.sample(), k)
-    return {k: v.clone() for k, v in algo.state_dict().items()}
+        trainer.stepper(k)
+    return {k: v.clone() for k, v in trainer.algorithm.state_dict().items()}
 
 
 def distance(a: dict, b: dict, prefix: str) -> float:
@@ -58,10 +55,8 @@ def main() -> None:
     parser.add_argument("--task", default="FetchPush")
     parser.add_argument("--algorithm", default="gofar")
     parser.add_argument("--updates", type=int, default=400)
-    parser.add_argument("--fast-path", default="auto")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    fast = {"auto": "auto", "true": True, "false": False}[args.fast_path]
     with tempfile.TemporaryDirectory() as root:
         base = {
             "algorithm": {"name": args.algorithm},
@@ -69,7 +64,6 @@ def main() -> None:
             "dataset": {"path": args.dataset, "verify": False},
             "log": {"backend": "none"},
             "progress": False,
-            "fast_path": fast,
         }
         fp32 = run({**base, "run_dir": f"{root}/a"}, args.updates)
         bf16 = run({**base, "run_dir": f"{root}/b", "precision": "bf16"}, args.updates)

@@ -207,7 +207,7 @@ def config_cases(fx: Fixtures) -> list[Case]:
         ("updates=abc", "updates"),
         ("seeds=[0,0]", "seeds"),
         ("precision=fp16", "precision"),
-        ("fast_path=maybe", "fast_path"),
+        ("compile=maybe", "compile"),
         ("num_threads=0", "num_threads"),
         ("eval.episodes=0", "episodes"),
         ("algorithm.tau=2", "tau"),
@@ -779,7 +779,7 @@ def library_cases(fx: Fixtures) -> list[Case]:
     batch = f"""
         from torchrl_gofar.training import Trainer
         cfg = {{"task": {{"name": "FetchReach"}}, "algorithm": {{"name": ALGO, "hidden": [32]}},
-                "dataset": {{"path": {str(fx.data)!r}}}, "batch_size": 16, "fast_path": False,
+                "dataset": {{"path": {str(fx.data)!r}}}, "batch_size": 16,
                 "run_dir": RUN, "progress": False}}
         t = Trainer(cfg, log=lambda *a: None); t.start()
         b = t.stepper.sample()

@@ -9,10 +9,14 @@ recipe builds (``Trainer``, i.e. what ``recipes/train.py`` runs):
 
 * ``reference``: :mod:`benchmarks.reference_public_update`, the public code's
   update cadence in plain PyTorch + numpy (GoFAR only);
-* ``library``: the TensorDict path (``fast_path=false``), TorchRL losses;
-* ``fast``: the plain-tensor fast path (``torchrl_gofar.training.fast``);
+* ``step``: :class:`~torchrl_gofar.training.UpdateStep` over the TorchRL losses,
+  the one training step there is (what ``recipes/train.py`` runs);
 * ``+bf16``: ``precision=bf16``; ``+compile``: ``compile=true``;
-* ``stacked K``: K seeds in one process (member-updates/s).
+* ``user loop +compile`` (GoFAR): a TorchRL user's own loop over the same
+  public pieces (replay buffer + ``HindsightRelabel``, the discriminator loss and
+  reward, ``GoFARLoss``, Adam, ``SoftUpdate``), the whole update wrapped in one
+  ``torch.compile`` as ``docs/gofar_loss.md`` writes it;
+* ``stacked K``: K seeds in one process, in lockstep (member-updates/s).
 
 The variants run in turn for ``--rounds`` rounds of ``--updates`` updates each
 (alternating, so a change in machine load hits all of them), after a warm-up
@@ -45,7 +49,6 @@ from reference_public_update import (  # noqa: E402
 )
 
 from torchrl_gofar.training import Trainer  # noqa: E402
-from torchrl_gofar.training.fast import make_stacked_step  # noqa: E402
 
 aten = torch.ops.aten
 _MATMULS = {
@@ -125,49 +128,74 @@ class TrainerVariant(Variant):
         self.step = 0
 
     def run(self, n: int) -> int:
-        t, algo = self.trainer.stepper, self.trainer.algorithm
+        step = self.trainer.stepper
         for _ in range(n):
-            for _ in range(algo.discriminator_due(self.step)):
-                t.discriminator_step(t.sample())
-            t.update(t.sample(), self.step)
+            step(self.step)
             self.step += 1
         return n
 
 
-class StackedVariant(Variant):
-    """K seeds in one process; ``run`` counts member-updates (K per stacked update)."""
+class UserLoopVariant(Variant):
+    """A user's loop over the trainer's own pieces, the whole update in one ``torch.compile``."""
 
-    def __init__(self, name: str, cfg: dict, members: int) -> None:
+    def __init__(self, name: str, cfg: dict) -> None:
         self.name = name
-        self.members = []
-        for k in range(members):
-            t = Trainer(
-                {**cfg, "seed": k, "run_dir": f"{cfg['run_dir']}/seed{k}"},
-                log=lambda *_: None,
-                build_stepper=False,
-            )
-            t.generator = torch.Generator().manual_seed(k)
-            self.members.append(t)
-        first = self.members[0]
-        self.stepper, why = make_stacked_step(
-            [m.algorithm for m in self.members],
-            first.dataset,
-            [m.relabel for m in self.members],
-            cfg["batch_size"],
-            [m.generator for m in self.members],
-            precision=cfg.get("precision", "fp32"),
-            compile=cfg.get("compile", False),
+        trainer = Trainer(cfg, log=lambda *_: None)
+        algo = trainer.algorithm
+        buffer, loss, disc_loss, reward = (
+            trainer.replay_buffer,
+            algo.loss,
+            algo.discriminator_loss,
+            algo.reward,
         )
-        if self.stepper is None:
-            raise RuntimeError(why)
+        optim, disc_optim, target = (
+            algo.optimizer,
+            algo.discriminator_optimizer,
+            algo.target_updater,
+        )
+        _ = loss.in_keys, disc_loss.in_keys  # built before compiling
+
+        def update(batch):
+            d = disc_loss(batch)
+            disc_optim.zero_grad()
+            (d["loss_discriminator"] + d["loss_gradient_penalty"]).backward()
+            disc_optim.step()
+            with torch.no_grad():
+                reward(batch)
+            out = loss(batch)
+            optim.zero_grad()
+            (out["loss_value"] + out["loss_actor"]).backward()
+            optim.step()
+            return out["loss_value"].detach()
+
+        self.update = torch.compile(update)
+        self.buffer, self.target, self.every = buffer, target, algo.target_update_every
         self.step = 0
 
     def run(self, n: int) -> int:
-        t, algo = self.stepper, self.members[0].algorithm
         for _ in range(n):
-            for _ in range(algo.discriminator_due(self.step)):
-                t.discriminator_step(t.sample())
-            t.update(t.sample(), self.step)
+            self.update(self.buffer.sample())
+            self.step += 1
+            if self.step % self.every == 0:
+                self.target.step()
+        return n
+
+
+class StackedVariant(Variant):
+    """K seeds in one process (``train_stacked``'s lockstep); ``run`` counts member-updates."""
+
+    def __init__(self, name: str, cfg: dict, members: int) -> None:
+        self.name = name
+        self.members = [
+            Trainer({**cfg, "seed": k, "run_dir": f"{cfg['run_dir']}/seed{k}"}, log=lambda *_: None)
+            for k in range(members)
+        ]
+        self.step = 0
+
+    def run(self, n: int) -> int:
+        for _ in range(n):
+            for m in self.members:
+                m.stepper(self.step)
             self.step += 1
         return n * len(self.members)
 
@@ -184,36 +212,26 @@ def make_variants(args, algorithm: str, root: str) -> list[Variant]:
         "device": args.device,
     }
     out: list[Variant] = []
-    specs = [
-        ("library", {"fast_path": False}),
-        ("library +bf16", {"fast_path": False, "precision": "bf16"}),
-    ]
-    specs += [
-        ("fast", {"fast_path": True}),
-        ("fast +bf16", {"fast_path": True, "precision": "bf16"}),
-    ]
+    specs = [("step", {}), ("step +bf16", {"precision": "bf16"})]
     if args.compile:
         specs += [
-            ("fast +compile", {"fast_path": True, "compile": True}),
-            ("fast +bf16 +compile", {"fast_path": True, "precision": "bf16", "compile": True}),
+            ("step +compile", {"compile": True}),
+            ("step +bf16 +compile", {"precision": "bf16", "compile": True}),
         ]
     for i, (name, over) in enumerate(specs):
         cfg = {**base, **over, "run_dir": f"{root}/{algorithm}-{i}"}
-        try:
-            out.append(TrainerVariant(f"{algorithm} {name}", cfg))
-        except Exception as err:  # a method without a fast path: say so, keep going
-            print(f"skip {algorithm} {name}: {type(err).__name__}: {err}")
+        out.append(TrainerVariant(f"{algorithm} {name}", cfg))
+    if args.compile and algorithm == "gofar":
+        cfg = {**base, "run_dir": f"{root}/{algorithm}-user"}
+        out.append(UserLoopVariant(f"{algorithm} user loop +compile", cfg))
     stacked_specs = [("", {})] + [(" +bf16", {"precision": "bf16"})]
     if args.compile:
         stacked_specs += [(" +bf16 +compile", {"precision": "bf16", "compile": True})]
     for k in args.stacked:
         for label, over in stacked_specs:
             name = f"{algorithm} stacked {k}{label}"
-            cfg = {**base, **over, "fast_path": True, "run_dir": f"{root}/{algorithm}-s{k}{label}"}
-            try:
-                out.append(StackedVariant(name, cfg, k))
-            except Exception as err:
-                print(f"skip {name}: {type(err).__name__}: {err}")
+            cfg = {**base, **over, "run_dir": f"{root}/{algorithm}-s{k}{label}"}
+            out.append(StackedVariant(name, cfg, k))
     if algorithm.startswith("gofar"):
         dataset = out[0].trainer.dataset
         out.insert(0, ReferenceVariant(dataset, out[0].trainer.task))

@@ -72,7 +72,7 @@ def test_a_run_that_diverges_after_a_checkpoint_keeps_it_and_may_stop_before(cac
     from torchrl_gofar.training import Trainer
 
     run = tmp_path / "run"
-    cfg = {**_config(cache, run), "fast_path": False}  # the modules train: poison them directly
+    cfg = _config(cache, run)
     t = Trainer(cfg, log=_quiet)
     t.start()
     with pytest.raises(RunDiverged):
@@ -80,7 +80,7 @@ def test_a_run_that_diverges_after_a_checkpoint_keeps_it_and_may_stop_before(cac
             if t.update_count == 7:
                 with torch.no_grad():
                     next(t.algorithm.parameters()).fill_(float("nan"))
-            t.record(t.stepper.update(t.stepper.sample(), t.update_count), 0.0)
+            t.record(t.stepper(t.update_count), 0.0)
     t.close()
     t._unlock()
     record = json.loads((run / "diverged.json").read_text())
@@ -95,31 +95,26 @@ def test_a_run_that_diverges_after_a_checkpoint_keeps_it_and_may_stop_before(cac
 
 
 def _poison_member(monkeypatch, member: int, at_update: int) -> None:
-    """Wrap the first stacked step so that ``member``'s weights turn NaN at ``at_update``."""
-    make = stacked_module.make_stacked_step
-    built = []
+    """Make the stacked member with seed ``member`` turn its weights NaN at ``at_update``."""
 
-    def make_poisoned(*args, **kwargs):
-        step, why = make(*args, **kwargs)
-        built.append(step)
-        if len(built) > 1:
-            return step, why  # the stack rebuilt without the diverged member: untouched
-        update = step.update
+    class PoisonedTrainer(stacked_module.Trainer):
+        def __init__(self, config, **kwargs):
+            super().__init__(config, **kwargs)
+            if self.cfg["seed"] != member:
+                return
+            step, algorithm = self.stepper, self.algorithm
 
-        def poisoned(batch, k):
-            if k == at_update:
-                with torch.no_grad():
-                    for layers in step._stacked.values():
-                        for w, b in layers:
-                            w[member] = float("nan")
-                            if b is not None:
-                                b[member] = float("nan")
-            return update(batch, k)
+            def poisoned(k: int):
+                if k == at_update:
+                    with torch.no_grad():
+                        for p in algorithm.parameters():
+                            if p.is_floating_point():
+                                p.fill_(float("nan"))
+                return step(k)
 
-        step.update = poisoned
-        return step, why
+            self.stepper = poisoned
 
-    monkeypatch.setattr(stacked_module, "make_stacked_step", make_poisoned)
+    monkeypatch.setattr(stacked_module, "Trainer", PoisonedTrainer)
 
 
 def test_a_diverging_member_leaves_the_stack_and_the_others_finish_as_alone(
@@ -146,9 +141,8 @@ def test_a_diverging_member_leaves_the_stack_and_the_others_finish_as_alone(
         sep = torch.load(tmp_path / "sep" / f"seed{s}" / CHECKPOINT, weights_only=True)
         stk = torch.load(tmp_path / "stk" / f"seed{s}" / CHECKPOINT, weights_only=True)
         for name, w in sep["algorithm"]["modules"].items():
-            if w.is_floating_point():  # float rounding of batched matmuls only (test_stacked.py)
-                v = stk["algorithm"]["modules"][name]
-                assert float((w - v).abs().max()) <= 1e-3 * float(w.abs().max().clamp_min(1e-6))
+            # lockstep members compute exactly what a separate run computes
+            torch.testing.assert_close(stk["algorithm"]["modules"][name], w, rtol=0, atol=0)
         assert finals[s]["updates"] == alone[s]["updates"] == 20
     # run again: the finished members are done, the diverged one is reported, none trains
     with pytest.raises(RunDiverged, match="1 of 3"):

@@ -13,7 +13,7 @@ library's modules:
 * actor: ``mean(relu(e + 1).detach() * (pi(s) - a)^2)`` over batch and action dims;
 * Adam at 1e-3 for actor and value, polyak 0.95 of the value target every 20 updates.
 
-The library's ``OfflineAlgorithm.update`` on the same weights and batches
+The library's training step (``UpdateStep``) on the same weights and batches
 must give the same losses at every update and the same parameters after
 three cycles of 20 updates.
 """
@@ -29,7 +29,7 @@ from tensordict import TensorDict
 from toy_tasks import toy_task
 
 from torchrl_gofar.networks import InputNormalizer
-from torchrl_gofar.training import build_algorithm
+from torchrl_gofar.training import UpdateStep, build_algorithm
 
 OBS, GOAL, ACT, BATCH = 7, 3, 4, 64
 GAMMA, CYCLE, CYCLES = 0.98, 20, 3
@@ -137,6 +137,7 @@ def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(sch
     batches = _batches(CYCLE * CYCLES, gen)
     disc_batches = _batches(CYCLE * CYCLES, gen) if schedule == "cycle" else batches
     loss, disc_loss = algo.loss, algo.discriminator_loss
+    step_of = UpdateStep.from_algorithm(algo)  # the trainer's step, fed these batches
     o_mean, o_std = obs_norm.mean.clone(), obs_norm.std.clone()
     g_mean, g_std = goal_norm.mean.clone(), goal_norm.std.clone()
 
@@ -208,14 +209,14 @@ def test_gofar_profile_matches_a_plain_reimplementation_of_the_public_update(sch
                     t.copy_(0.95 * t + 0.05 * p)
 
         # --- library, driven as the training loop drives it
-        due = algo.discriminator_due(step)
+        due = step_of.discriminator_due(step)
         assert due == (CYCLE if schedule == "cycle" and step % CYCLE == 0 else 0)
         lib_disc = []
         for i in range(due):
             torch.manual_seed(5000 + step + i)
-            lib_disc.append(algo.discriminator_step(disc_batches[step + i]))
+            lib_disc.append(step_of.discriminator_update(disc_batches[step + i]))
         torch.manual_seed(1000 + step)
-        stats = algo.update(batch.clone(), step)
+        stats = step_of.update(batch.clone(), step)
         if schedule == "interleaved":
             lib_disc = [
                 {k.split("/")[1]: v for k, v in stats.items() if k.startswith("discriminator/")}

@@ -27,7 +27,6 @@ def _config(cache, run_dir, algorithm):
         "task": {"name": "FetchReach"},
         "algorithm": {"name": algorithm, "hidden": [32, 32]},
         "batch_size": 16,
-        "fast_path": False,
         "num_threads": 1,
         "dataset": {"transitions": 500, "cache_dir": str(cache)},
         "run_dir": str(run_dir),

@@ -1,8 +1,8 @@
 """Stacked seeds: K members trained in one process are K ordinary runs.
 
-K=2 stacked members must end with the weights of 2 separate runs with the same
-seeds (same batches, same losses) to float tolerance, write the same files, and
-resume exactly.
+K=2 stacked members (trained in lockstep, each on its own RNG stream) must end
+with exactly the weights of 2 separate runs with the same seeds, write the same
+files, and resume exactly.
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ def _gap(a: dict, b: dict) -> float:
         ("ddpg", {}),
         ("gcsl", {}),
         ("am", {}),
+        ("iql", {}),
     ],
 )
 def test_stacked_members_equal_separate_runs(cache, tmp_path, algorithm, options):
@@ -67,16 +68,15 @@ def test_stacked_members_equal_separate_runs(cache, tmp_path, algorithm, options
     assert all(f["stacked_members"] == 2 for f in stacked)
     for s in (0, 1):
         sep, stk = tmp_path / "sep" / f"seed{s}", tmp_path / "stk" / f"seed{s}"
-        # float32 rounding only: batched matmuls sum in another order than single ones, and
-        # 25 Adam steps amplify it (max relative gap < 1e-4 on the Intel AMX machine, 1.4e-4
-        # with the cycle schedule on an AMD EPYC one); a wrong stream or shared batch gives > 1e-2
-        assert _gap(_weights(sep), _weights(stk)) < 1e-3
-        # the same evaluations at the same updates (a 2-episode eval of near-equal weights)
+        # the same numbers: each member's update is a separate run's, on its own stream
+        assert _gap(_weights(sep), _weights(stk)) == 0.0
+        # the same evaluations at the same updates, with the same metrics
         rows = [
             (stk / "eval.csv").read_text().splitlines(),
             (sep / "eval.csv").read_text().splitlines(),
         ]
-        assert [r.split(",")[0] for r in rows[0]] == [r.split(",")[0] for r in rows[1]]
+        drop_time = [[c for i, c in enumerate(r.split(",")) if i != 1] for r in rows[0]]
+        assert drop_time == [[c for i, c in enumerate(r.split(",")) if i != 1] for r in rows[1]]
     # the two members are different runs
     assert _gap(_weights(tmp_path / "stk" / "seed0"), _weights(tmp_path / "stk" / "seed1")) > 1e-2
     assert separate[0]["updates"] == stacked[0]["updates"] == 25
@@ -109,19 +109,8 @@ def test_member_run_dirs_and_bad_seeds(cache, tmp_path):
         train({**_config(cache), "seeds": [0, 1], "run_dir": str(tmp_path / "x")}, log=print)
 
 
-def test_methods_without_a_fast_path_train_their_seeds_in_turn(cache, tmp_path):
-    messages: list[str] = []
-    finals = train_stacked(
-        {**_config(cache, "iql", updates=4), "run_dir": str(tmp_path / "seed0")},
-        [0, 1],
-        log=messages.append,
-    )
-    assert [f["seed"] for f in finals] == [0, 1] and "stacked_members" not in finals[0]
-    assert any("one after the other" in m for m in messages)
-
-
-def test_seeds_trained_in_turn_resume_from_different_updates(cache, tmp_path):
-    """Killed while seed 0 trains (seed 1 not started): resuming trains both to the end."""
+def test_stacked_seeds_resume_from_different_updates(cache, tmp_path):
+    """Seed 0's checkpoint is at 10 and seed 1 has none: resuming trains both to the end."""
     cfg = {**_config(cache, "iql", updates=20), "run_dir": str(tmp_path / "seed0")}
     train({**cfg, "updates": 10}, log=lambda *_: None)  # seed 0's checkpoint is at 10
     finals = train_stacked({**cfg, "resume": True}, [0, 1], log=lambda *_: None)

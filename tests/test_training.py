@@ -412,9 +412,8 @@ def test_nan_in_the_dataset_is_refused_before_training(cache, tmp_path):
     assert not (tmp_path / "run" / "final.json").exists()
 
 
-@pytest.mark.parametrize("fast_path", [True, False])
-def test_a_diverging_run_stops_instead_of_saving_nan_weights(cache, tmp_path, fast_path):
-    cfg = tiny(cache, tmp_path / "run", fast_path=fast_path)
+def test_a_diverging_run_stops_instead_of_saving_nan_weights(cache, tmp_path):
+    cfg = tiny(cache, tmp_path / "run")
     cfg["algorithm"]["lr_actor"] = 1e30  # the actor's weights overflow in a few updates
     cfg["algorithm"]["lr_critic"] = 1e30
     with pytest.raises(RunError, match="not finite|non-finite"):
@@ -526,9 +525,7 @@ def test_a_full_disk_is_one_clear_error_and_keeps_the_previous_checkpoint(
 @pytest.mark.parametrize("algorithm", available_algorithms())
 def test_every_loss_refuses_an_empty_batch_or_a_missing_reward(cache, tmp_path, algorithm):
     """Was: NaN losses on an empty batch; ``'NoneType' object has no attribute 'device'``."""
-    trainer = Trainer(
-        tiny(cache, tmp_path / "run", algorithm, fast_path=False), log=lambda *_: None
-    )
+    trainer = Trainer(tiny(cache, tmp_path / "run", algorithm), log=lambda *_: None)
     trainer.start()
     try:
         batch = trainer.stepper.sample()

@@ -104,19 +104,7 @@ def record(cache: Path, tmp: Path) -> dict:
 def train(trainer, updates: int) -> list[dict[str, torch.Tensor]]:
     """``updates`` updates of ``trainer``'s step from ``torch.manual_seed(SEED)``."""
     torch.manual_seed(SEED)
-    return [trainer.stepper.run_update(k) for k in range(updates)] if hasattr(
-        trainer.stepper, "run_update"
-    ) else _legacy_train(trainer, updates)
-
-
-def _legacy_train(trainer, updates: int) -> list[dict[str, torch.Tensor]]:
-    # the step interface of 2026-12-24 (sample / discriminator_step / update)
-    step, algo, history = trainer.stepper, trainer.algorithm, []
-    for k in range(updates):
-        for _ in range(algo.discriminator_due(k)):
-            step.discriminator_step(step.sample())
-        history.append(step.update(step.sample(), k))
-    return history
+    return [trainer.stepper(k) for k in range(updates)]
 
 
 if __name__ == "__main__":

@@ -117,6 +117,7 @@ from torchrl_gofar.data.mixing import (  # noqa: F401
     _source_summary,
     mix_datasets,
 )
+from torchrl_gofar.data.packed_storage import PackedTensorStorage
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
 # The imports marked F401 keep every name this module defined or imported before
@@ -490,6 +491,7 @@ class EpisodicDataset:
         device: torch.device | str | None = None,
         prefetch: int | None = None,
         generator: torch.Generator | None = None,
+        packed: bool = False,
     ):
         """A :class:`~torchrl.data.TensorDictReplayBuffer` over this dataset's tensors.
 
@@ -499,7 +501,10 @@ class EpisodicDataset:
         raises). Samples carry every entry, including ``episode``, ``step``
         and the buffer's ``index`` (the row). ``transforms`` are appended in
         order with ``rb.append_transform``. Passing a ``device`` other than
-        the data's copies the data there once.
+        the data's copies the data there once. ``packed=True`` stores the
+        columns in a :class:`~torchrl_gofar.data.packed_storage.PackedTensorStorage`
+        (an in-memory copy packed by dtype: a batch is one gather per dtype,
+        what a training loop wants) instead of wrapping :attr:`data`.
         """
         from torchrl.data import (
             ImmutableDatasetWriter,
@@ -516,7 +521,11 @@ class EpisodicDataset:
         if generator is not None:
             kwargs["generator"] = generator
         rb = TensorDictReplayBuffer(
-            storage=TensorStorage(data, device=leaf_device),
+            storage=(
+                PackedTensorStorage(data, device=leaf_device)
+                if packed
+                else TensorStorage(data, device=leaf_device)
+            ),
             sampler=sampler if sampler is not None else RandomSampler(),
             writer=ImmutableDatasetWriter(),
             batch_size=batch_size,

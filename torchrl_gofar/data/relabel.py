@@ -253,8 +253,9 @@ class HindsightRelabel(Transform):
         start = dataset.episode_start
         next_ag = data.get(("next", "achieved_goal"))
         return cls(
-            # every other column follows next_achieved_goal's device
-            next_achieved_goal=next_ag if device is None else next_ag.to(device),
+            # every other column follows next_achieved_goal's device; an ordinary tensor,
+            # not a memory map: each batch gathers from it
+            next_achieved_goal=(next_ag if device is None else next_ag.to(device)).clone(),
             episode_start=start,
             episode_length=dataset.episode_length,
             initial_observation=data.get("observation")[start],
@@ -354,9 +355,8 @@ class HindsightRelabel(Transform):
         two uniform tensors of ``episode``'s shape from the generator, in a
         fixed order (the source, then the position), and a third one after
         them only when the mixture gives ``"geometric"`` a positive
-        probability, so the trainer's fast path
-        (:mod:`torchrl_gofar.training.fast`) relabels exactly as :meth:`forward`
-        and a mixture without ``"geometric"`` draws what it always drew.
+        probability, so a mixture without ``"geometric"`` draws what it always
+        drew (and recorded runs replay exactly).
         """
         shape = episode.shape
         device = episode.device

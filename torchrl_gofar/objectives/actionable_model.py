@@ -45,12 +45,14 @@ __all__ = ["ActionableModelLoss"]
 _CHAIN_TARGETS = ("next_q", "td", "public")
 
 
-def public_chain_index(n: int, generator: torch.Generator | None = None) -> Tensor:
+def public_chain_index(
+    n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
+) -> Tensor:
     """``[n]``: the row whose goal each row of a batch of ``n`` trains on under the public
     code's chaining: rows ``< n//2`` their own, the rest a random permutation of that half
-    (one ``randperm`` from ``generator``; the loss and the trainer's fast path share it)."""
-    perm = torch.randperm(n - n // 2, generator=generator) + n // 2
-    return torch.cat([torch.arange(n // 2), perm])
+    (one ``randperm`` from ``generator``, drawn on ``device``: no host-to-device copy)."""
+    perm = torch.randperm(n - n // 2, generator=generator, device=device) + n // 2
+    return torch.cat([torch.arange(n // 2, device=device), perm])
 
 
 class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
@@ -350,7 +352,8 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         given = tensordict.get(self.tensor_keys.chain_index, None)
         if given is not None:
             return given
-        return public_chain_index(tensordict.numel(), self.generator).to(tensordict.device)
+        device = self.generator.device if self.generator is not None else tensordict.device
+        return public_chain_index(tensordict.numel(), self.generator, device).to(tensordict.device)
 
     @torch.no_grad()
     def public_chain(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -147,14 +147,46 @@ class HERDDPGLoss(DDPGLoss):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """TorchRL's DDPG losses plus the action penalty, with one actor forward for both.
+
+        ``loss_value`` is :meth:`DDPGLoss.loss_value`; the actor's ``pi(s)`` feeds
+        both ``loss_actor`` (``-Q(s, pi(s))`` through the critic's detached
+        parameters, as :meth:`DDPGLoss.loss_actor`) and ``loss_action_l2``, instead
+        of being computed twice.
+        """
         check_batch(tensordict, self.in_keys, "HERDDPGLoss")  # in_keys: only what is read
-        out = DDPGLoss.forward.__wrapped__(self, tensordict)
-        td = tensordict.select(*self.actor_in_keys, strict=False).detach()
+        loss_value, metadata = self.loss_value(tensordict)
+        weights = self._maybe_get_priority_weight(tensordict)
+        td = tensordict.select(
+            *self.actor_in_keys, *self.value_exclusive_keys, strict=False
+        ).detach()
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             td = self.actor_network(td)
-        action = td.get(self.action_key) / self.max_action
-        per_sample = self.action_l2 * action.pow(2).mean(-1)
-        out.set("loss_action_l2", self._reduce_loss(per_sample, tensordict))
+        action = td.get(self.action_key)
+        with self._cached_detached_value_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            td = self.value_network(td)
+        loss_actor = -td.get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss_actor = self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights)
+        per_sample = self.action_l2 * (action / self.max_action).pow(2).mean(-1)
+        out = TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_value": loss_value,
+                **metadata,
+                "loss_action_l2": self._reduce_loss(per_sample, tensordict),
+            },
+            batch_size=[],
+        )
+        self._clear_weakrefs(
+            tensordict,
+            out,
+            "value_network_params",
+            "target_value_network_params",
+            "target_actor_network_params",
+            "actor_network_params",
+        )
         return out
 
 

@@ -39,12 +39,15 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor, nn
+from torchrl.modules import MLP
 from torchrl.objectives.common import LossModule
 
 from torchrl_gofar.objectives.discriminator_math import (
     _inside_functorch,
     discriminator_bce,
     gradient_penalty,
+    mlp_layers,
+    mlp_logits_and_input_gradient,
 )
 from torchrl_gofar.objectives.discriminator_network import (
     _discriminator_input_keys,
@@ -137,6 +140,18 @@ class GoalDiscriminatorLoss(LossModule):
             same normaliser to :class:`GoalDiscriminatorReward`. Defaults to
             ``None`` (the inputs are used as they are).
         device (torch.device, optional): device of the coefficient buffer.
+        input_gradient (str, optional): how the penalty's input gradient is
+            computed. ``"chain_rule"``: written out through the MLP's layers
+            (:func:`~torchrl_gofar.objectives.discriminator_math.mlp_logits_and_input_gradient`),
+            in the same network call as the positives and negatives; the loss
+            is then first-order (no double backward), so a training step
+            compiles whole and batches under ``torch.vmap``. Needs a TorchRL
+            :class:`~torchrl.modules.MLP` of ``Linear`` / ``Tanh`` or ``ReLU``
+            layers (what :func:`make_goal_discriminator` builds).
+            ``"autograd"``: ``torch.autograd.grad(create_graph=True)`` (eager)
+            or ``torch.func.grad`` (compiled / vmapped), for any network.
+            ``"auto"`` (default): the chain rule where the network allows it.
+            Both give the same numbers to float rounding (tested).
 
     Output entries (a tensordict with empty batch size):
 
@@ -225,6 +240,7 @@ class GoalDiscriminatorLoss(LossModule):
         reduction: str | None = None,
         input_normalizer: nn.Module | None = None,
         device: torch.device | str | None = None,
+        input_gradient: str = "auto",
     ) -> None:
         self._in_keys = None
         self._out_keys = None
@@ -256,6 +272,22 @@ class GoalDiscriminatorLoss(LossModule):
         self.gradient_penalty_target = float(gradient_penalty_target)
         self.reduction = reduction
         self.input_normalizer = input_normalizer
+        if input_gradient not in ("auto", "chain_rule", "autograd"):
+            raise ValueError(
+                f"input_gradient must be 'auto', 'chain_rule' or 'autograd', got {input_gradient!r}."
+            )
+        inner = getattr(discriminator_network, "module", None)
+        layers = mlp_layers(inner) if isinstance(inner, MLP) else None
+        if input_gradient == "chain_rule" and layers is None:
+            raise ValueError(
+                "input_gradient='chain_rule' needs a TorchRL MLP of Linear and Tanh/ReLU layers "
+                f"with one output (got {type(inner).__name__}); use 'autograd' for other networks."
+            )
+        self.input_gradient = "autograd" if layers is None or input_gradient == "autograd" else (
+            "chain_rule"
+        )
+        self._layers = layers
+        self._set_in_keys()  # built now: a compiled step sees the same keys on every call
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # No value estimator: only refresh the input keys.
@@ -325,24 +357,33 @@ class GoalDiscriminatorLoss(LossModule):
         logits_key = self.tensor_keys.logits
         hint = "Use loss.set_keys(logits=<key>) to read another entry."
 
-        # Positives (g, g) then negatives (ag, g), in a single forward pass.
-        inputs = TensorDict(
-            {
-                ag_slot: torch.cat([goal, achieved_goal], 0),
-                goal_slot: torch.cat([goal, goal], 0),
-            },
-            batch_size=[2 * n],
-        )
         with self.discriminator_network_params.to_module(
             self.discriminator_network, preserve_module_state=False
         ):
-            logits = _discriminator_logits(
-                self.discriminator_network, inputs, logits_key, 2 * n, hint
-            )
-            if self._use_gradient_penalty:
-                penalty = self._gradient_penalty(
-                    achieved_goal, goal, ag_slot, goal_slot, logits_key, hint
+            if self._use_gradient_penalty and self.input_gradient == "chain_rule":
+                out_keys = [unravel_key(k) for k in self.discriminator_network.out_keys]
+                if unravel_key(logits_key) not in out_keys:
+                    raise KeyError(
+                        f"The goal discriminator did not write {logits_key!r}; its out_keys "
+                        f"are {list(self.discriminator_network.out_keys)}. {hint}"
+                    )
+                logits, penalty = self._logits_and_penalty(achieved_goal, goal, ag_slot)
+            else:
+                # Positives (g, g) then negatives (ag, g), in a single forward pass.
+                inputs = TensorDict(
+                    {
+                        ag_slot: torch.cat([goal, achieved_goal], 0),
+                        goal_slot: torch.cat([goal, goal], 0),
+                    },
+                    batch_size=[2 * n],
                 )
+                logits = _discriminator_logits(
+                    self.discriminator_network, inputs, logits_key, 2 * n, hint
+                )
+                if self._use_gradient_penalty:
+                    penalty = self._gradient_penalty(
+                        achieved_goal, goal, ag_slot, goal_slot, logits_key, hint
+                    )
         logits_pos, logits_neg = logits[:n], logits[n:]
         bce = discriminator_bce(logits_pos, logits_neg)
         loss_discriminator = self._reduce_loss(bce.reshape(batch_shape), tensordict=tensordict)
@@ -369,6 +410,25 @@ class GoalDiscriminatorLoss(LossModule):
         )
         self._clear_weakrefs(tensordict, td_out, "discriminator_network_params")
         return td_out
+
+    def _logits_and_penalty(
+        self, achieved_goal: Tensor, goal: Tensor, ag_slot: NestedKey
+    ) -> tuple[Tensor, Tensor]:
+        """Positive, negative and interpolated pairs in one call; the penalty by the chain rule.
+
+        Must be called with the functional parameters loaded in the module.
+        """
+        n = achieved_goal.shape[0]
+        eps = torch.rand(n, 1, device=achieved_goal.device, dtype=achieved_goal.dtype)
+        x_ag = eps * goal + (1 - eps) * achieved_goal
+        first = torch.cat([goal, achieved_goal, x_ag], 0)
+        second = torch.cat([goal, goal, goal], 0)
+        # the MLP concatenates its inputs in in_keys order
+        ag_first = unravel_key(self.discriminator_network.in_keys[0]) == unravel_key(ag_slot)
+        x = torch.cat([first, second] if ag_first else [second, first], -1)
+        out, grad = mlp_logits_and_input_gradient(self._layers, x, slice(2 * n, 3 * n))
+        logits = out.reshape(3 * n)[: 2 * n]
+        return logits, gradient_penalty(grad, self.gradient_penalty_target)
 
     def _gradient_penalty(
         self,

@@ -49,9 +49,8 @@ _ACTOR_LOSSES = ("auto", "mse", "nll")
 _ACTION_REDUCTIONS = ("sum", "mean")
 
 
-# The math of GoFAR on plain tensors. GoFARLoss calls these on what its
-# networks return; the trainer's fast path (torchrl_gofar.training.fast) calls
-# them on what its fused network calls return, so both compute the same loss.
+# The math of GoFAR on plain tensors, called by GoFARLoss on what its networks return
+# (and usable on any tensors: tests/test_gofar_vs_tabular.py checks them in closed form).
 def gofar_dual_objective(
     value_initial: Tensor,
     residual: Tensor,
@@ -381,32 +380,67 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             self.value_network(td)
         return td.get(self.tensor_keys.value)
 
+    def _values(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        """``(V(s), V(s'), V(s0))``, in one network call where the batches allow.
+
+        ``V(s)``, ``V(s0)`` and (without a target network) ``V(s')`` read the same
+        network: one call on the three batches concatenated makes one larger
+        matmul per layer instead of three (what a user's loop would otherwise
+        pay for in network calls). Initial states with extra dims (``[N, K]``)
+        are evaluated on their own.
+        """
+        keys = self.value_network.in_keys
+        initial = tensordict.get(self.tensor_keys.initial)
+        parts = [tensordict, initial]
+        if not self.delay_value:
+            parts.append(tensordict.get("next"))
+        if all(p.batch_size == tensordict.batch_size for p in parts):
+            merged = torch.cat([p.select(*keys) for p in parts], 0)
+            values = self._value(merged, self.value_network_params)
+            chunks = values.split(tensordict.batch_size[0], 0)
+            value, value_initial = chunks[0], chunks[1]
+            next_value = None if self.delay_value else chunks[2]
+        else:
+            value = self._value(tensordict, self.value_network_params)
+            value_initial = self._value(initial, self.value_network_params)
+            next_value = None
+            if not self.delay_value:
+                next_value = self._value(tensordict.get("next"), self.value_network_params)
+        if self.delay_value:
+            next_value = self._value(
+                tensordict.get("next"), self.target_value_network_params
+            ).detach()
+        return value, next_value, value_initial
+
+    def _residual(self, tensordict: TensorDictBase, value: Tensor, next_value: Tensor) -> Tensor:
+        return self.value_estimator.value_estimate(tensordict, next_value=next_value) - value
+
     def residual(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
         """``(y, V(s))``: the dual residual ``R + gamma (1-term) V(s') - V(s)`` and ``V(s)``.
 
         ``V(s')`` carries gradients unless ``delay_value`` (target params).
         """
-        value = self._value(tensordict, self.value_network_params)
-        next_params = (
-            self.target_value_network_params if self.delay_value else self.value_network_params
-        )
-        next_value = self._value(tensordict.get("next"), next_params)
-        if self.delay_value:
-            next_value = next_value.detach()
-        target = self.value_estimator.value_estimate(tensordict, next_value=next_value)
-        return target - value, value
+        value, next_value, _ = self._values(tensordict)
+        return self._residual(tensordict, value, next_value), value
 
     def value_loss(
-        self, tensordict: TensorDictBase, residual: Tensor | None = None
+        self,
+        tensordict: TensorDictBase,
+        residual: Tensor | None = None,
+        value_initial: Tensor | None = None,
     ) -> tuple[Tensor, dict]:
-        """The dual objective ``(1 - gamma) E[V(s0)] + E[f*(y)]`` and diagnostics."""
+        """The dual objective ``(1 - gamma) E[V(s0)] + E[f*(y)]`` and diagnostics.
+
+        ``residual`` and ``value_initial`` (``V(s0)``) are computed when not given.
+        """
+        value = None
         if residual is None:
-            residual, value = self.residual(tensordict)
-        else:
-            value = None
-        value_initial = self._value(
-            tensordict.get(self.tensor_keys.initial), self.value_network_params
-        )
+            value, next_value, value_initial = self._values(tensordict)
+            residual = self._residual(tensordict, value, next_value)
+        elif value_initial is None:
+            value_initial = self._value(
+                tensordict.get(self.tensor_keys.initial), self.value_network_params
+            )
         gamma = self.value_estimator.gamma.to(value_initial.dtype)
         mask = self._mask(tensordict, residual)
         if self.reduction == "mean" and mask is None:
@@ -485,8 +519,9 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_value``, ``loss_actor`` and detached diagnostics."""
         self._check_keys(tensordict)
-        residual, value = self.residual(tensordict)
-        loss_value, metadata = self.value_loss(tensordict, residual)
+        value, next_value, value_initial = self._values(tensordict)
+        residual = self._residual(tensordict, value, next_value)
+        loss_value, metadata = self.value_loss(tensordict, residual, value_initial)
         weight = self.policy_weights(residual, tensordict)
         loss_actor, _ = self.actor_loss(tensordict, weight.squeeze(-1))
         reward = tensordict.get(("next", self.tensor_keys.reward))

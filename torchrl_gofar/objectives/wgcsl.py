@@ -54,8 +54,7 @@ def wgcsl_weights(
     """``gamma^offset * min(exp(A), max_weight)``; offset weight 1 where ``offset < 0``.
 
     Plain tensors (``goal_offset``: int, the shape of ``advantage``, or ``None``
-    for no offset weight); :meth:`WGCSLLoss.weights` and the trainer's fast path
-    both call it.
+    for no offset weight); :meth:`WGCSLLoss.weights` calls it.
     """
     weight = advantage.exp()
     if max_weight is not None:
@@ -281,12 +280,23 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
         return self._reduce_loss(per_sample, tensordict), q
 
     @torch.no_grad()
-    def advantage(self, tensordict: TensorDictBase, target: Tensor, q_data: Tensor) -> Tensor:
-        """``A = y - Q(s, pi(s))`` (``"policy"``) or ``y - Q(s, a)`` (``"data"``), detached."""
+    def advantage(
+        self,
+        tensordict: TensorDictBase,
+        target: Tensor,
+        q_data: Tensor,
+        policy_action: Tensor | None = None,
+    ) -> Tensor:
+        """``A = y - Q(s, pi(s))`` (``"policy"``) or ``y - Q(s, a)`` (``"data"``), detached.
+
+        ``policy_action``: ``pi(s)`` if already computed (the regression's own forward).
+        """
         if self.advantage_type == "data":
             baseline = q_data
         else:
-            action = self._act(tensordict, self.actor_network_params, deterministic=True)
+            action = policy_action
+            if action is None:
+                action = self._act(tensordict, self.actor_network_params, deterministic=True)
             baseline = self._q(tensordict, action, self.qvalue_network_params)
         return (target - baseline.detach()).squeeze(-1)
 
@@ -296,9 +306,17 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
         offset = tensordict.get(self.tensor_keys.goal_offset) if self.use_offset_weight else None
         return wgcsl_weights(advantage, offset, self._gamma(), self.max_weight)
 
-    def actor_loss(self, tensordict: TensorDictBase, weight: Tensor) -> Tensor:
-        """Weighted regression of the actor onto the data action."""
-        per_sample = _per_sample_actor_loss(self, tensordict, self.tensor_keys.action)
+    def actor_loss(
+        self, tensordict: TensorDictBase, weight: Tensor, pred: Tensor | None = None
+    ) -> Tensor:
+        """Weighted regression of the actor onto the data action.
+
+        ``pred``: a deterministic actor's ``pi(s)`` (with gradient) if already computed.
+        """
+        if pred is None:
+            per_sample = _per_sample_actor_loss(self, tensordict, self.tensor_keys.action)
+        else:
+            per_sample = (pred - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
         return self._reduce_loss(weight.reshape(per_sample.shape) * per_sample, tensordict)
 
     # -- forward -------------------------------------------------------------------
@@ -308,9 +326,13 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
         _check_keys(self, tensordict, "WGCSLLoss")
         target = self.td_target(tensordict)
         loss_qvalue, q_data = self.qvalue_loss(tensordict, target)
-        advantage = self.advantage(tensordict, target, q_data)
+        pred = None
+        if self.advantage_type == "policy" and self.actor_loss_type == "mse":
+            # pi(s) once: the regression's forward is also the "policy" baseline's action
+            pred = self._act(tensordict, self.actor_network_params, deterministic=True)
+        advantage = self.advantage(tensordict, target, q_data, pred)
         weight = self.weights(tensordict, advantage)
-        loss_actor = self.actor_loss(tensordict, weight)
+        loss_actor = self.actor_loss(tensordict, weight, pred)
         out = TensorDict(
             {
                 "loss_qvalue": loss_qvalue,

@@ -1,8 +1,8 @@
 """``OfflineAlgorithm``: one method's losses, optimisers and target updates as one module.
 
 :func:`~torchrl_gofar.training.algorithms.build_algorithm` makes one from a
-method's name; the trainer's TensorDict path calls :meth:`OfflineAlgorithm.update`,
-the fast path reads its losses, optimisers and schedule.
+method's name; :meth:`UpdateStep.from_algorithm <torchrl_gofar.training.UpdateStep.from_algorithm>`
+trains it (its losses, optimisers, target updater, discriminator cadence and schedule).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 from torchrl.objectives import LossModule, SoftUpdate
@@ -43,11 +42,10 @@ class OfflineAlgorithm(nn.Module):
             the main loss (GoFAR's discriminator reward).
         discriminator_lr: learning rate of the discriminator's optimiser.
         discriminator_cycle: ``None`` (default): one discriminator step at the
-            start of every :meth:`update`, on the update's batch. An integer
+            start of every update, on the update's batch. An integer
             ``n``: the public code's cadence, ``n`` discriminator steps, each on
-            its own batch, before every ``n`` updates; the training loop
-            provides those batches (:meth:`discriminator_due`,
-            :meth:`discriminator_step`) and :meth:`update` skips the step.
+            its own batch, before every ``n`` updates (see
+            :class:`~torchrl_gofar.training.UpdateStep`).
         target_tau: SoftUpdate's ``tau`` (``1 - polyak``); ``None`` for no
             target networks.
         target_update_every: apply the soft update once every this many updates.
@@ -85,7 +83,6 @@ class OfflineAlgorithm(nn.Module):
             if discriminator_cycle is not None and discriminator_loss is not None
             else None
         )
-        self._last_discriminator: TensorDictBase | None = None
         groups = [{"params": list(p), "lr": lr} for p, lr in param_groups]
         groups = [g for g in groups if g["params"]]
         covered = {id(p) for g in groups for p in g["params"]}
@@ -178,7 +175,8 @@ class OfflineAlgorithm(nn.Module):
         self.lr_schedule, self.total_updates = kind, total_updates
         self._base_lrs = [[g["lr"] for g in o.param_groups] for o in self._optimizers()]
 
-    def _apply_lr_schedule(self, step: int) -> None:
+    def apply_lr_schedule(self, step: int) -> None:
+        """Set every optimiser's learning rates for update ``step`` (see :meth:`set_lr_schedule`)."""
         if self.lr_schedule == "constant":
             return
         t = min(step / self.total_updates, 1.0)
@@ -186,53 +184,6 @@ class OfflineAlgorithm(nn.Module):
         for opt, bases in zip(self._optimizers(), self._base_lrs, strict=True):
             for group, base in zip(opt.param_groups, bases, strict=True):
                 group["lr"] = base * factor
-
-    # ------------------------------------------------------------------ training
-    def discriminator_step(self, batch: TensorDictBase) -> TensorDictBase | None:
-        """One discriminator step on ``batch`` (``None`` for methods without one)."""
-        if self.discriminator_loss is None:
-            return None
-        out = self.discriminator_loss(batch)
-        total = sum(v for k, v in out.items() if k.startswith("loss_"))
-        self.discriminator_optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.discriminator_optimizer.step()
-        self._last_discriminator = out.detach()
-        return out
-
-    def discriminator_due(self, step: int) -> int:
-        """How many discriminator steps, on their own batches, come before update ``step``."""
-        cycle = self.discriminator_cycle
-        return cycle if cycle is not None and step % cycle == 0 else 0
-
-    def main_losses(self, batch: TensorDictBase) -> tuple[Tensor, TensorDictBase]:
-        if self.reward is not None:
-            with torch.no_grad():
-                batch = self.reward(batch)
-        out = self.loss(batch)
-        terms = [v for k, v in out.items() if k.startswith("loss_") and k not in self.exclude_terms]
-        return sum(terms), out
-
-    def update(self, batch: TensorDictBase, step: int) -> dict[str, Tensor]:
-        """One gradient update on a relabelled batch; ``step`` counts from 0.
-
-        Returns detached scalars (losses and the losses' diagnostics) without
-        reading them on the host, so the caller decides when to sync.
-        """
-        self._apply_lr_schedule(step)
-        if self.discriminator_cycle is None:
-            self.discriminator_step(batch)
-        disc = self._last_discriminator
-        total, out = self.main_losses(batch)
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.optimizer.step()
-        if self.target_updater is not None and (step + 1) % self.target_update_every == 0:
-            self.target_updater.step()
-        stats = {k: v.detach() for k, v in out.items() if v.numel() == 1}
-        if disc is not None:
-            stats.update({f"discriminator/{k}": v.detach() for k, v in disc.items()})
-        return stats
 
     # ------------------------------------------------------------------ state
     def training_state(self) -> dict[str, Any]:

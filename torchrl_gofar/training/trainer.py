@@ -34,14 +34,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from torchrl.modules import MLP
 from tqdm.auto import tqdm
 
 from torchrl_gofar._machine import machine_description
 from torchrl_gofar.data import HindsightRelabel
 from torchrl_gofar.envs.registry import get_task
 from torchrl_gofar.evaluation import METRICS, evaluate
-from torchrl_gofar.networks import GoalConditionedMLP, normalizers_from_dataset
+from torchrl_gofar.networks import normalizers_from_dataset
 from torchrl_gofar.training.algorithms import OfflineAlgorithm, build_algorithm
 from torchrl_gofar.training.checkpoints import (
     CHECKPOINT,
@@ -55,7 +54,6 @@ from torchrl_gofar.training.checkpoints import (
 )
 from torchrl_gofar.training.config import ConfigError, resolve_config
 from torchrl_gofar.training.datasets import prepare_dataset
-from torchrl_gofar.training.fast import autocast_context, make_fast_step
 from torchrl_gofar.training.run_dir import (
     DIVERGED,
     EVAL_COLUMNS,
@@ -72,6 +70,7 @@ from torchrl_gofar.training.run_dir import (
     write_diverged,
 )
 from torchrl_gofar.training.run_dir import _load_yaml as _load_yaml  # re-export
+from torchrl_gofar.training.update_step import UpdateStep
 
 __all__ = ["EVAL_COLUMNS", "RunDiverged", "RunError", "Trainer", "train"]
 
@@ -124,9 +123,6 @@ class Trainer:
                 "a Trainer is one run; train several seeds in one process with "
                 "torchrl_gofar.training.train_stacked (recipes/train.py does for seeds=[...])."
             )
-        #: the torch RNG stream of this run's training (None: the global one). Members of
-        #: a stacked run each have their own; checkpoints save it as the "torch" state.
-        self.generator: torch.Generator | None = None
         #: how many runs share this process's update (train_stacked), for final.json
         self.stacked_with = 1
         self.log = log
@@ -162,9 +158,9 @@ class Trainer:
         )
         self.relabel = relabel
         self.replay_buffer = self.dataset.to_replay_buffer(
-            cfg["batch_size"], transforms=[relabel], device=self.device
+            cfg["batch_size"], transforms=[relabel], device=self.device, packed=True
         )
-        self.stepper = self._make_stepper(relabel) if build_stepper else None
+        self.stepper = self._make_stepper() if build_stepper else None
         self.update_count = 0
         self.wall_time = 0.0
         self._checkpoint_update: int | None = None  # the update of the last checkpoint written
@@ -172,36 +168,12 @@ class Trainer:
         self._logger_state = None
         self.eval_rows: list[dict[str, Any]] = []
 
-    def _make_stepper(self, relabel: HindsightRelabel):
-        """The fast plain-tensor update where the method has one, else the TensorDict losses."""
+    def _make_stepper(self) -> UpdateStep:
+        """The training step: the method's TorchRL losses on the relabelling replay buffer."""
         cfg = self.cfg
-        if cfg["fast_path"] is not False:
-            step, why = make_fast_step(
-                self.algorithm,
-                self.dataset,
-                relabel,
-                cfg["batch_size"],
-                device=self.device,
-                precision=cfg["precision"],
-                compile=cfg["compile"],
-            )
-            if step is not None:
-                return step
-            if cfg["fast_path"] is True:
-                raise ConfigError(f"fast_path=true, but there is no fast path here: {why}.")
-            self.log(f"fast path not available ({why}); training with the TensorDict losses")
-        if cfg["compile"]:
-            # the losses' forward passes (benchmarks/training_throughput.py); 10-20 s to compile
-            self.algorithm.loss.forward = torch.compile(self.algorithm.loss.forward)
-            if self.algorithm.discriminator_loss is not None:
-                disc = self.algorithm.discriminator_loss
-                disc.forward = torch.compile(disc.forward)
-        return _TensorDictStep(self.algorithm, self.replay_buffer, cfg["precision"], self.device)
-
-    @property
-    def fast(self) -> bool:
-        """Whether updates run on the fast plain-tensor path."""
-        return not isinstance(self.stepper, _TensorDictStep)
+        return UpdateStep.from_algorithm(
+            self.algorithm, self.replay_buffer, precision=cfg["precision"], compile=cfg["compile"]
+        )
 
     # ------------------------------------------------------------------ logging
     def _open_logger(self) -> None:
@@ -252,8 +224,6 @@ class Trainer:
         try:
             self.algorithm.load_training_state(state["algorithm"])
             _set_rng_state(state["rng"])
-            if self.generator is not None:
-                self.generator.set_state(state["rng"]["torch"])
             self.update_count = int(state["update"])
             self.wall_time = float(state["wall_time_s"])
             self._checkpoint_update = self.update_count
@@ -270,10 +240,7 @@ class Trainer:
         return True
 
     def _rng_state(self) -> dict[str, Any]:
-        state = _rng_state()
-        if self.generator is not None:
-            state["torch"] = self.generator.get_state()  # the stream this run trains from
-        return state
+        return _rng_state()
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, episodes: int) -> dict[str, float]:
@@ -320,14 +287,11 @@ class Trainer:
         """The loop and the final evaluation, after :meth:`start`."""
         try:
             if self.stepper is None:
-                self.stepper = self._make_stepper(self.relabel)
+                self.stepper = self._make_stepper()
             try:
                 while self.update_count < self.cfg["updates"]:
                     t0 = time.perf_counter()
-                    step = self.stepper
-                    for _ in range(self.algorithm.discriminator_due(self.update_count)):
-                        step.discriminator_step(step.sample())
-                    stats = step.update(step.sample(), self.update_count)
+                    stats = self.stepper(self.update_count)
                     self.record(stats, time.perf_counter() - t0)
             finally:
                 self.close()
@@ -502,42 +466,6 @@ class Trainer:
         _atomic_write_text(final_path, json.dumps(final, indent=2) + "\n")
         self._unlock()
         return final
-
-
-class _TensorDictStep:
-    """The update through the TorchRL losses: replay-buffer batches, ``OfflineAlgorithm.update``."""
-
-    def __init__(self, algorithm: OfflineAlgorithm, replay_buffer, precision: str, device) -> None:
-        self.algorithm = algorithm
-        self.replay_buffer = replay_buffer
-        self.precision = precision
-        self.device = torch.device(device)
-        if precision != "fp32":
-            # autocast runs the matmuls in bfloat16; the networks hand float32 back, so
-            # the losses' arithmetic (residuals, squares, log-sum-exp) stays float32
-            for module in algorithm.modules():
-                if isinstance(module, (GoalConditionedMLP, MLP)):
-                    module.register_forward_hook(_float_output)
-
-    def sample(self):
-        return self.replay_buffer.sample()
-
-    def discriminator_step(self, batch):
-        with autocast_context(self.precision, self.device, cache=False):
-            return self.algorithm.discriminator_step(batch)
-
-    def update(self, batch, step: int) -> dict[str, torch.Tensor]:
-        # one context around the discriminator step, the main loss and both optimiser steps
-        with autocast_context(self.precision, self.device, cache=False):
-            return self.algorithm.update(batch, step)
-
-
-def _float_output(module, args, output):
-    if isinstance(output, torch.Tensor) and output.is_floating_point():
-        return output.float()
-    if isinstance(output, tuple):
-        return tuple(o.float() if isinstance(o, torch.Tensor) else o for o in output)
-    return output
 
 
 def _short(values: Mapping[str, float]) -> str:

@@ -1,0 +1,305 @@
+"""``UpdateStep``: one training update of an offline method, built from its TorchRL pieces.
+
+The recipe's :class:`~torchrl_gofar.training.Trainer` trains with exactly this
+object, and a TorchRL user builds the same one in their own loop from a replay
+buffer (with :class:`~torchrl_gofar.data.HindsightRelabel` as its transform),
+the loss modules, their optimisers and a :class:`~torchrl.objectives.SoftUpdate`.
+One call does, in this order::
+
+    [discriminator steps on their own batches, when the cycle is due]
+    sample -> (relabel: the buffer's transform)
+           -> discriminator loss -> backward -> discriminator optimiser step
+           -> reward (the *updated* discriminator's logit, no grad)
+           -> main loss -> backward -> optimiser step
+           -> target lerp (every ``target_update_every`` updates)
+
+which is the public GoFAR code's order (its discriminator is trained before the
+value and policy update of the same cycle, and the reward is read from it
+afterwards). ``docs/gofar_loss.md`` shows the hand-written loop this wraps.
+
+``compile=True`` compiles each loss's forward *and* backward (one region for
+the discriminator, one for the main loss; ``torch.compile`` graph-breaks at
+``backward()`` and compiles both sides with AOTAutograd), while sampling and
+the fused Adam steps stay eager: the replay buffer's lock and storage length
+are opaque to the compiler, and a compiled optimiser step would recompile at
+every change of a scheduled learning rate. ``precision="bf16"`` runs the
+losses under ``torch.autocast`` (weights, optimiser state and the loss
+arithmetic stay float32: the library's networks hand float32 back).
+
+No host synchronisation happens in a step: the statistics come back as
+detached device tensors, read by the caller when it chooses.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor, nn
+from torchrl.modules import MLP
+from torchrl.objectives import LossModule, SoftUpdate
+
+from torchrl_gofar.networks import GoalConditionedMLP
+
+__all__ = ["PRECISIONS", "UpdateStep", "autocast_context"]
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def autocast_context(
+    precision: str, device: torch.device | str, *, cache: bool = True
+) -> contextlib.AbstractContextManager:
+    """``torch.autocast`` to bfloat16 for ``precision="bf16"``; a no-op for ``"fp32"``.
+
+    ``cache=False`` when an optimiser steps inside the context: autocast's
+    cache of bfloat16 weight copies would otherwise serve the weights of
+    before the step to every later forward in the context.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    device = torch.device(device)
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, cache_enabled=cache)
+
+
+def _loss_terms(out: TensorDictBase, exclude: tuple[str, ...]) -> Tensor:
+    terms = [v for k, v in out.items() if k.startswith("loss_") and k not in exclude]
+    if not terms:
+        raise ValueError(f"the loss returned no loss_* entry to optimise (got {list(out.keys())})")
+    return sum(terms)
+
+
+class UpdateStep:
+    """One gradient update of an offline (goal-conditioned) method: sample, losses, steps.
+
+    Args:
+        loss: the main TorchRL loss; the sum of its ``loss_*`` outputs (but
+            ``exclude_terms``) is minimised by ``optimizer``.
+        optimizer: the main loss's optimiser (one parameter group per network
+            is the same as one optimiser per network: each term's gradient
+            reaches only its own networks).
+        replay_buffer: where batches come from (``sample()``); typically a
+            :class:`~torchrl.data.ReplayBuffer` over the dataset with a
+            :class:`~torchrl_gofar.data.HindsightRelabel` transform. May be
+            ``None`` when every batch is passed to :meth:`update`.
+
+    Keyword Args:
+        discriminator_loss: optional goal discriminator loss (GoFAR's
+            :class:`~torchrl_gofar.objectives.GoalDiscriminatorLoss`).
+        discriminator_optimizer: its optimiser (required with it).
+        reward: optional module that rewrites ``("next", "reward")`` before
+            the main loss (:class:`~torchrl_gofar.objectives.GoalDiscriminatorReward`);
+            run without gradients, after the discriminator's step.
+        discriminator_cycle: ``None`` (default): one discriminator step per
+            update, on the update's batch. ``n``: the public code's cadence,
+            ``n`` discriminator steps, each on its own batch, before every
+            ``n``-th update (the ``n`` updates then skip it).
+        target_updater: a :class:`~torchrl.objectives.SoftUpdate` (or any
+            object with ``step()``) applied after the optimiser step.
+        target_update_every: apply it once every this many updates.
+        exclude_terms: ``loss_*`` outputs reported but not optimised.
+        lr_schedule: called as ``lr_schedule(update)`` before the optimiser
+            steps of that update (e.g. to set scheduled learning rates).
+        precision: ``"fp32"`` or ``"bf16"`` (autocast around the losses).
+        compile: compile each loss's forward and backward with ``torch.compile``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gofar.envs import get_task
+        >>> from torchrl_gofar.data import collect, HindsightRelabel
+        >>> from torchrl_gofar.networks import normalizers_from_dataset
+        >>> from torchrl_gofar.training import build_algorithm, UpdateStep
+        >>> data = collect("PointMass", "random", num_episodes=4, seed=0, progress=False)
+        >>> task = get_task("PointMass")
+        >>> algo = build_algorithm("gofar", task, normalizers_from_dataset(data), {"hidden": [32]})
+        >>> relabel = HindsightRelabel.from_dataset(data, **algo.relabel)
+        >>> buffer = data.to_replay_buffer(64, transforms=[relabel])
+        >>> step = UpdateStep.from_algorithm(algo, buffer)
+        >>> stats = [step(k) for k in range(3)]
+        >>> sorted(k for k in stats[-1] if k.startswith("loss_"))
+        ['loss_actor', 'loss_value']
+    """
+
+    def __init__(
+        self,
+        loss: LossModule,
+        optimizer: torch.optim.Optimizer,
+        replay_buffer: Any = None,
+        *,
+        discriminator_loss: LossModule | None = None,
+        discriminator_optimizer: torch.optim.Optimizer | None = None,
+        reward: nn.Module | None = None,
+        discriminator_cycle: int | None = None,
+        target_updater: SoftUpdate | None = None,
+        target_update_every: int = 1,
+        exclude_terms: tuple[str, ...] = (),
+        lr_schedule: Callable[[int], None] | None = None,
+        precision: str = "fp32",
+        compile: bool = False,
+    ) -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+        if (discriminator_loss is None) != (discriminator_optimizer is None):
+            raise ValueError("give discriminator_loss and discriminator_optimizer together.")
+        if discriminator_cycle is not None and int(discriminator_cycle) < 1:
+            raise ValueError(f"discriminator_cycle must be >= 1, got {discriminator_cycle}.")
+        if int(target_update_every) < 1:
+            raise ValueError(f"target_update_every must be >= 1, got {target_update_every}.")
+        self.loss = loss
+        self.optimizer = optimizer
+        self.replay_buffer = replay_buffer
+        self.discriminator_loss = discriminator_loss
+        self.discriminator_optimizer = discriminator_optimizer
+        self.reward = reward
+        self.discriminator_cycle = (
+            int(discriminator_cycle)
+            if discriminator_cycle is not None and discriminator_loss is not None
+            else None
+        )
+        self.target_updater = target_updater
+        self.target_update_every = int(target_update_every)
+        self.exclude_terms = tuple(exclude_terms)
+        self.lr_schedule = lr_schedule
+        self.precision = precision
+        self.compiled = bool(compile)
+        self.device = next(iter(loss.parameters())).device
+        # TorchRL losses build in_keys lazily; built now, a compiled call's guards see
+        # the same object on every call (else the second call recompiles)
+        _ = loss.in_keys
+        if discriminator_loss is not None:
+            _ = discriminator_loss.in_keys
+        if precision != "fp32":
+            # autocast runs the matmuls in bfloat16; the networks hand float32 back, so
+            # the losses' arithmetic (residuals, squares, log-sum-exp) stays float32
+            _float_outputs(loss, discriminator_loss, reward)
+        self._main = self._main_backward
+        self._discriminator = self._discriminator_backward
+        if compile:
+            # on a GPU, "reduce-overhead" replays the compiled graphs as CUDA graphs;
+            # NOT yet run on a GPU (docs/performance.md)
+            mode = "reduce-overhead" if self.device.type == "cuda" else None
+            self._main = torch.compile(self._main_backward, dynamic=False, mode=mode)
+            self._discriminator = torch.compile(
+                self._discriminator_backward, dynamic=False, mode=mode
+            )
+        self._last_discriminator: dict[str, Tensor] | None = None
+
+    @classmethod
+    def from_algorithm(
+        cls,
+        algorithm: Any,
+        replay_buffer: Any = None,
+        *,
+        precision: str = "fp32",
+        compile: bool = False,
+    ) -> UpdateStep:
+        """The step of an :class:`~torchrl_gofar.training.OfflineAlgorithm` (its losses,
+        optimisers, target updater, discriminator cadence and learning-rate schedule)."""
+        return cls(
+            algorithm.loss,
+            algorithm.optimizer,
+            replay_buffer,
+            discriminator_loss=algorithm.discriminator_loss,
+            discriminator_optimizer=algorithm.discriminator_optimizer,
+            reward=algorithm.reward,
+            discriminator_cycle=algorithm.discriminator_cycle,
+            target_updater=algorithm.target_updater,
+            target_update_every=algorithm.target_update_every,
+            exclude_terms=algorithm.exclude_terms,
+            lr_schedule=algorithm.apply_lr_schedule,
+            precision=precision,
+            compile=compile,
+        )
+
+    # ------------------------------------------------------------------ pieces
+    def sample(self) -> TensorDictBase:
+        """A batch from the replay buffer (relabelled by its transform)."""
+        if self.replay_buffer is None:
+            raise ValueError("this UpdateStep has no replay buffer: pass batches to update().")
+        return self.replay_buffer.sample()
+
+    def discriminator_due(self, update: int) -> int:
+        """How many discriminator steps, on their own batches, come before ``update``."""
+        cycle = self.discriminator_cycle
+        return cycle if cycle is not None and update % cycle == 0 else 0
+
+    def _discriminator_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+        with autocast_context(self.precision, self.device, cache=False):
+            out = self.discriminator_loss(batch)
+            total = _loss_terms(out, ())
+        total.backward()
+        return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+
+    def _main_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+        with autocast_context(self.precision, self.device, cache=False):
+            if self.reward is not None:
+                with torch.no_grad():
+                    batch = self.reward(batch)
+            out = self.loss(batch)
+            total = _loss_terms(out, self.exclude_terms)
+        total.backward()
+        return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+
+    def discriminator_update(self, batch: TensorDictBase) -> dict[str, Tensor] | None:
+        """One discriminator step on ``batch``; its statistics (``None`` without one)."""
+        if self.discriminator_loss is None:
+            return None
+        opt = self.discriminator_optimizer
+        opt.zero_grad(set_to_none=True)
+        stats = self._discriminator(batch)
+        opt.step()
+        self._last_discriminator = stats
+        return stats
+
+    def update(self, batch: TensorDictBase, update: int) -> dict[str, Tensor]:
+        """One update on a relabelled ``batch``; ``update`` counts from 0.
+
+        Runs the interleaved discriminator step first (when there is no cycle).
+        Returns detached scalars (losses and the losses' diagnostics, the last
+        discriminator step's under ``discriminator/``) without reading them on the host.
+        """
+        if self.lr_schedule is not None:
+            self.lr_schedule(update)
+        if self.discriminator_cycle is None:
+            self.discriminator_update(batch)
+        disc = self._last_discriminator
+        self.optimizer.zero_grad(set_to_none=True)
+        stats = self._main(batch)
+        self.optimizer.step()
+        if self.target_updater is not None and (update + 1) % self.target_update_every == 0:
+            self.target_updater.step()
+        if disc is not None:
+            stats = {**stats, **{f"discriminator/{k}": v for k, v in disc.items()}}
+        return stats
+
+    def __call__(self, update: int) -> dict[str, Tensor]:
+        """The whole update number ``update``: due discriminator steps, sample, update."""
+        for _ in range(self.discriminator_due(update)):
+            self.discriminator_update(self.sample())
+        return self.update(self.sample(), update)
+
+
+def _float_outputs(*modules: nn.Module | None) -> None:
+    seen: set[int] = set()
+    for root in modules:
+        if root is None:
+            continue
+        for module in root.modules():
+            if isinstance(module, (GoalConditionedMLP, MLP)) and id(module) not in seen:
+                seen.add(id(module))
+                if not getattr(module, "_gofar_float_output", False):
+                    module.register_forward_hook(_float_output)
+                    module._gofar_float_output = True
+
+
+def _float_output(module: nn.Module, args: Any, output: Any) -> Any:
+    if isinstance(output, torch.Tensor) and output.is_floating_point():
+        return output.float()
+    if isinstance(output, tuple):
+        return tuple(o.float() if isinstance(o, torch.Tensor) else o for o in output)
+    return output
+
