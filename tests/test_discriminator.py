@@ -554,3 +554,31 @@ def test_input_normalizer_puts_loss_penalty_and_reward_in_normalised_space():
     # without the normaliser the same network sees metres
     raw = GoalDiscriminatorLoss(disc, gradient_penalty_coeff=0.5)(data)
     assert not torch.allclose(raw["loss_discriminator"], out["loss_discriminator"])
+
+
+@pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU])
+def test_the_chain_rule_penalty_equals_the_autograd_penalty(activation):
+    """The first-order input gradient (one merged forward) gives autograd's losses and grads."""
+    torch.manual_seed(0)
+    net = make_goal_discriminator(GOAL_DIM, hidden=(16, 16), activation=activation)
+    data = _data()
+    losses = {}
+    grads = {}
+    for mode in ("chain_rule", "autograd"):
+        loss = GoalDiscriminatorLoss(net, gradient_penalty_coeff=0.5, input_gradient=mode)
+        assert loss.input_gradient == mode
+        torch.manual_seed(1)  # the same interpolates
+        out = loss(data)
+        total = out["loss_discriminator"] + out["loss_gradient_penalty"]
+        grads[mode] = torch.autograd.grad(total, list(loss.parameters()))
+        losses[mode] = out
+    torch.testing.assert_close(losses["chain_rule"].to_dict(), losses["autograd"].to_dict())
+    for a, b in zip(grads["chain_rule"], grads["autograd"], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert GoalDiscriminatorLoss(net).input_gradient == "chain_rule"  # "auto" picks it
+    custom = TensorDictModule(
+        lambda ag, g: (ag * g).sum(-1, keepdim=True), ["achieved_goal", "desired_goal"], ["logits"]
+    )
+    assert GoalDiscriminatorLoss(custom).input_gradient == "autograd"
+    with pytest.raises(ValueError, match="chain_rule"):
+        GoalDiscriminatorLoss(custom, input_gradient="chain_rule")

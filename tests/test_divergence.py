@@ -219,3 +219,41 @@ def test_a_diverged_ray_trial_is_a_result_not_an_error(tmp_path):
     )
     assert [r["status"] for r in rows] == ["diverged", "error"]
     assert errors == [("b", "Killed")]
+
+
+@pytest.mark.parametrize("algorithm", ["gcsl", "gofar"])
+def test_a_run_diverging_without_nan_is_stopped_even_between_log_windows(
+    cache, tmp_path, algorithm
+):
+    """Every learning rate 1e6: GCSL's weights grew to 6e6 with finite losses and GoFAR ran
+    to the end (log and eval windows longer than the run); both trained to return 0.00 and
+    wrote final.json. The losses of every update and the parameters are now bounded."""
+    cfg = _config(cache, tmp_path / "run", updates=12, **{"lr_actor": 1e6})
+    cfg["algorithm"]["name"] = algorithm
+    if algorithm == "gofar":
+        cfg["algorithm"].update(lr_critic=1e6, lr_discriminator=1e6)
+    cfg.update(log={"every": 1000, "backend": "none"}, eval={**cfg["eval"], "every": 1000})
+    cfg["checkpoint"] = {"every": 1000}
+    with pytest.raises(RunDiverged, match=r"beyond \+-1e\+06") as caught:
+        train(cfg, log=_quiet)
+    record = json.loads((tmp_path / "run" / "diverged.json").read_text())
+    assert record["update"] <= 12 and caught.value.record["reason"] == record["reason"]
+    assert not (tmp_path / "run" / "final.json").exists()
+    assert not (tmp_path / "run" / CHECKPOINT).exists()
+
+
+def test_the_step_records_the_first_bad_update_without_a_host_sync(cache, tmp_path):
+    from torchrl_gofar.training import Trainer
+
+    t = Trainer(_config(cache, tmp_path / "run"), log=_quiet)
+    step = t.stepper
+    step.loss_bound = 10.0
+    for k in range(3):
+        step(k)
+    assert step.health() is None or "at update" in step.health()
+    step.reset_health()
+    step.loss_bound = 1e-9  # every loss is "beyond" it from now on
+    step(3)
+    step(4)
+    problem = step.health()
+    assert problem is not None and problem.endswith("at update 3") and "loss_value" in problem

@@ -170,3 +170,29 @@ def test_online_her_uses_the_factory():
         "mlp.4.weight",
     ]
     assert critic.in_keys == ["observation_norm", "desired_goal_norm", "action"]
+
+
+def test_normalized_inputs_wraps_a_torchrl_mlp_for_any_loss():
+    """A TorchRL MLP behind per-input normalisers equals normalising by hand, in a loss too."""
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import MLP
+
+    from torchrl_gofar.networks import InputNormalizer, NormalizedInputs
+    from torchrl_gofar.objectives import GCSLLoss
+
+    torch.manual_seed(0)
+    obs, goal = torch.randn(16, 4) * 3 + 1, torch.randn(16, 2)
+    norm = InputNormalizer.from_data(obs)
+    mlp = MLP(in_features=6, out_features=2, num_cells=[8])
+    net = NormalizedInputs(mlp, (norm, None))
+    torch.testing.assert_close(net(obs, goal), mlp(torch.cat([norm(obs), goal], -1)))
+    assert any(k.startswith("normalizers.0.") for k in net.state_dict())
+    with pytest.raises(ValueError, match="one per input"):
+        net(obs)
+    actor = TensorDictModule(net, ["observation", "desired_goal"], ["action"])
+    batch = TensorDict(
+        {"observation": obs, "desired_goal": goal, "action": torch.rand(16, 2)}, [16]
+    )
+    GCSLLoss(actor)(batch)["loss_actor"].backward()
+    assert mlp[0].weight.grad is not None and norm.mean.grad is None

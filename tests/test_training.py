@@ -337,7 +337,7 @@ def test_lr_schedule_decays_every_optimiser(cache, tmp_path):
     base = [g["lr"] for o in algo._optimizers() for g in o.param_groups]
     batch = trainer.replay_buffer.sample()
     for step in (0, 2, 4, 8):
-        algo.update(batch.clone(), step)
+        trainer.stepper.update(batch.clone(), step)
         factor = (1 + math.cos(math.pi * step / 8)) / 2
         lrs = [g["lr"] for o in algo._optimizers() for g in o.param_groups]
         assert lrs == pytest.approx([b * factor for b in base]), step

@@ -48,6 +48,7 @@ __all__ = [
     "GoalConditionedMLP",
     "GoalNormalizer",
     "InputNormalizer",
+    "NormalizedInputs",
     "goal_mlp",
     "make_actor",
     "make_goal_actor_critic",
@@ -152,6 +153,48 @@ class GoalConditionedMLP(nn.Module):
         if self.tanh_output:
             out = self.out_scale * torch.tanh(out)
         return out
+
+
+class NormalizedInputs(nn.Module):
+    """Any network (e.g. a TorchRL :class:`~torchrl.modules.MLP`) behind per-input normalisers.
+
+    TorchRL's modules take no input normaliser; this wraps one so that
+    ``forward(x_1, ..., x_n)`` calls ``module(norm_1(x_1), ..., norm_n(x_n))``
+    (``None``: that input as it is). The normalisers are sub-modules, so their
+    statistics travel with ``state_dict`` and the wrapped network drops into a
+    :class:`~tensordict.nn.TensorDictModule` and any loss of this package
+    (a TorchRL ``MLP`` concatenates its inputs itself).
+
+    Args:
+        module: the network, called with the normalised inputs.
+        normalizers: one per input, e.g. ``(obs_norm, goal_norm)`` from
+            :func:`normalizers_from_dataset`; ``None`` entries pass their input through.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.modules import MLP
+        >>> from torchrl_gofar.networks import InputNormalizer, NormalizedInputs
+        >>> obs_norm = InputNormalizer(4, mean=torch.ones(4), std=2 * torch.ones(4))
+        >>> net = NormalizedInputs(MLP(in_features=6, out_features=1, num_cells=[8]),
+        ...                        (obs_norm, None))
+        >>> net(torch.ones(5, 4), torch.zeros(5, 2)).shape
+        torch.Size([5, 1])
+        >>> sorted(net.state_dict())[:2]  # the statistics travel with the network
+        ['module.0.bias', 'module.0.weight']
+    """
+
+    def __init__(self, module: nn.Module, normalizers: Sequence[nn.Module | None]) -> None:
+        super().__init__()
+        self.module = module
+        self.normalizers = nn.ModuleList([nn.Identity() if n is None else n for n in normalizers])
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        if len(inputs) != len(self.normalizers):
+            raise ValueError(
+                f"NormalizedInputs got {len(inputs)} inputs for {len(self.normalizers)} "
+                "normalisers (one per input; None for an input used as it is)."
+            )
+        return self.module(*(norm(x) for norm, x in zip(self.normalizers, inputs, strict=True)))
 
 
 class GoalConditionedActor(GoalConditionedMLP):

@@ -298,6 +298,8 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         self.convert_to_functional(
             qvalue_network, "qvalue_network", create_target_params=self.delay_qvalue
         )
+        # built now, not on first use: a compiled step then sees the same keys on every call
+        self._set_in_keys()
 
     # -- keys ---------------------------------------------------------------------
     def _estimator_value_key(self) -> NestedKey:

@@ -283,8 +283,8 @@ class GoalDiscriminatorLoss(LossModule):
                 "input_gradient='chain_rule' needs a TorchRL MLP of Linear and Tanh/ReLU layers "
                 f"with one output (got {type(inner).__name__}); use 'autograd' for other networks."
             )
-        self.input_gradient = "autograd" if layers is None or input_gradient == "autograd" else (
-            "chain_rule"
+        self.input_gradient = (
+            "autograd" if layers is None or input_gradient == "autograd" else ("chain_rule")
         )
         self._layers = layers
         self._set_in_keys()  # built now: a compiled step sees the same keys on every call

@@ -155,6 +155,8 @@ class GCSLLoss(LazyInKeysMixin, LossModule):
         self.reduction = _check_reduction(reduction)
         self.actor_loss_type = _resolve_actor_loss(actor_network, actor_loss, "GCSLLoss")
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
+        # built now, not on first use: a compiled step then sees the same keys on every call
+        self._set_in_keys()
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         self._set_in_keys()

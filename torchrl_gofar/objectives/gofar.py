@@ -343,6 +343,8 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         self.convert_to_functional(
             value_network, "value_network", create_target_params=self.delay_value
         )
+        # built now, not on first use: a compiled step then sees the same keys on every call
+        self._set_in_keys()
 
     # -- keys -----------------------------------------------------------------
     def _set_in_keys(self) -> None:

@@ -236,6 +236,8 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
             create_target_params=self.delay_qvalue,
             compare_against=list(actor_network.parameters()),
         )
+        # built now, not on first use: a compiled step then sees the same keys on every call
+        self._set_in_keys()
 
     # -- keys -----------------------------------------------------------------
     @property

@@ -172,7 +172,11 @@ class Trainer:
         """The training step: the method's TorchRL losses on the relabelling replay buffer."""
         cfg = self.cfg
         return UpdateStep.from_algorithm(
-            self.algorithm, self.replay_buffer, precision=cfg["precision"], compile=cfg["compile"]
+            self.algorithm,
+            self.replay_buffer,
+            precision=cfg["precision"],
+            compile=cfg["compile"],
+            loss_bound=cfg["divergence_bound"],
         )
 
     # ------------------------------------------------------------------ logging
@@ -392,15 +396,53 @@ class Trainer:
             self.on_evaluation(self, self._last_eval)
 
     def _check_losses(self, values: Mapping[str, float]) -> None:
-        bad = {k: v for k, v in values.items() if "loss" in k and not math.isfinite(v)}
+        bound = self.cfg["divergence_bound"]
+        bad = {
+            k: v
+            for k, v in values.items()
+            if "loss" in k and not (math.isfinite(v) and (bound is None or abs(v) <= bound))
+        }
         if bad:
-            self._diverged(f"non-finite loss {bad}", bad)
+            what = "non-finite" if bound is None else f"non-finite or beyond +-{bound:g}"
+            self._diverged(f"{what} loss {bad}", bad)
+        self._check_step_health()
+
+    def _check_step_health(self) -> None:
+        """The losses of *every* update so far (watched on the device by the step)."""
+        problem = self.stepper.health() if self.stepper is not None else None
+        if problem is not None:
+            self._diverged(f"loss {problem}", {})
 
     def _check_weights(self) -> None:
-        """Raise before a NaN network is evaluated, checkpointed or reported."""
-        for name, p in self.algorithm.named_parameters():
-            if not bool(torch.isfinite(p).all()):
-                self._diverged(f"parameter {name} is not finite", {})
+        """Raise before a diverged network is evaluated, checkpointed or reported.
+
+        Every update's losses (the step's device-side record) and every parameter:
+        non-finite, or beyond ``divergence_bound``; every optimiser moment: non-finite
+        (Adam's second moment is a squared gradient: a bound on it would say little).
+        """
+        self._check_step_health()
+        bound = self.cfg["divergence_bound"]
+        named = [(f"parameter {n}", p, bound) for n, p in self.algorithm.named_parameters()]
+        for opt_name, opt in (
+            ("optimizer", self.algorithm.optimizer),
+            ("discriminator optimizer", self.algorithm.discriminator_optimizer),
+        ):
+            if opt is None:
+                continue
+            for i, state in enumerate(opt.state.values()):
+                named += [
+                    (f"{opt_name} {k} #{i}", v, None)
+                    for k, v in state.items()
+                    if isinstance(v, torch.Tensor) and v.is_floating_point() and v.ndim
+                ]
+        for name, value, limit in named:
+            value = value.detach()
+            ok = torch.isfinite(value).all()
+            if limit is not None:
+                ok = ok & (value.abs().max() <= limit)
+            if not bool(ok):
+                what = "not finite" if limit is None else f"not finite or beyond +-{limit:g}"
+                self._diverged(f"{name} is {what}", {})
 
     def _diverged(self, reason: str, losses: Mapping[str, float]) -> None:
         """Write ``diverged.json`` and raise :class:`RunDiverged`; the last checkpoint stays."""

@@ -106,11 +106,16 @@ class UpdateStep:
             steps of that update (e.g. to set scheduled learning rates).
         precision: ``"fp32"`` or ``"bf16"`` (autocast around the losses).
         compile: compile each loss's forward and backward with ``torch.compile``.
+        loss_bound: every ``loss*`` statistic of every update is watched on the
+            device (no host sync): a non-finite value, or one whose magnitude
+            exceeds this bound (``None``: only non-finite ones), is recorded
+            with its first update; :meth:`health` reads the record.
 
     Examples:
         >>> import torch
         >>> from torchrl_gofar.envs import get_task
-        >>> from torchrl_gofar.data import collect, HindsightRelabel
+        >>> from torchrl_gofar.data import HindsightRelabel
+        >>> from torchrl_gofar.data.collect import collect
         >>> from torchrl_gofar.networks import normalizers_from_dataset
         >>> from torchrl_gofar.training import build_algorithm, UpdateStep
         >>> data = collect("PointMass", "random", num_episodes=4, seed=0, progress=False)
@@ -140,6 +145,7 @@ class UpdateStep:
         lr_schedule: Callable[[int], None] | None = None,
         precision: str = "fp32",
         compile: bool = False,
+        loss_bound: float | None = None,
     ) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
@@ -187,6 +193,11 @@ class UpdateStep:
                 self._discriminator_backward, dynamic=False, mode=mode
             )
         self._last_discriminator: dict[str, Tensor] | None = None
+        if loss_bound is not None and not loss_bound > 0:
+            raise ValueError(f"loss_bound must be positive or None, got {loss_bound}.")
+        self.loss_bound = loss_bound
+        self._watched: list[str] = []
+        self._first_bad: Tensor | None = None  # per watched statistic: first bad update or -1
 
     @classmethod
     def from_algorithm(
@@ -196,6 +207,7 @@ class UpdateStep:
         *,
         precision: str = "fp32",
         compile: bool = False,
+        loss_bound: float | None = None,
     ) -> UpdateStep:
         """The step of an :class:`~torchrl_gofar.training.OfflineAlgorithm` (its losses,
         optimisers, target updater, discriminator cadence and learning-rate schedule)."""
@@ -213,6 +225,7 @@ class UpdateStep:
             lr_schedule=algorithm.apply_lr_schedule,
             precision=precision,
             compile=compile,
+            loss_bound=loss_bound,
         )
 
     # ------------------------------------------------------------------ pieces
@@ -227,15 +240,17 @@ class UpdateStep:
         cycle = self.discriminator_cycle
         return cycle if cycle is not None and update % cycle == 0 else 0
 
+    # autocast's cache of bfloat16 weight copies lives inside each ``with`` block, which
+    # closes before backward and the optimiser step: no forward sees pre-step weights
     def _discriminator_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
-        with autocast_context(self.precision, self.device, cache=False):
+        with autocast_context(self.precision, self.device):
             out = self.discriminator_loss(batch)
             total = _loss_terms(out, ())
         total.backward()
         return {k: v.detach() for k, v in out.items() if v.numel() == 1}
 
     def _main_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
-        with autocast_context(self.precision, self.device, cache=False):
+        with autocast_context(self.precision, self.device):
             if self.reward is not None:
                 with torch.no_grad():
                     batch = self.reward(batch)
@@ -274,7 +289,48 @@ class UpdateStep:
             self.target_updater.step()
         if disc is not None:
             stats = {**stats, **{f"discriminator/{k}": v for k, v in disc.items()}}
+        self._watch(stats, update)
         return stats
+
+    # ------------------------------------------------------------------ health
+    def _watch(self, stats: dict[str, Tensor], update: int) -> None:
+        """Record, on the device, the first update at which each loss went bad."""
+        keys = [k for k in stats if "loss" in k]
+        if not keys:
+            return
+        values = torch.stack([stats[k].float() for k in keys])
+        bad = ~torch.isfinite(values)
+        if self.loss_bound is not None:
+            bad = bad | (values.abs() > self.loss_bound)
+        if keys != self._watched or self._first_bad is None:
+            self._watched = keys
+            self._first_bad = torch.full((len(keys),), -1, dtype=torch.int64, device=bad.device)
+        newly = bad & (self._first_bad < 0)
+        self._first_bad = torch.where(
+            newly, torch.full_like(self._first_bad, update), self._first_bad
+        )
+
+    def health(self) -> str | None:
+        """``None`` if every watched loss stayed finite (and within ``loss_bound``), else
+        which went bad first and at which update. One host read."""
+        if self._first_bad is None:
+            return None
+        first = self._first_bad.tolist()
+        bad = sorted((f, k) for f, k in zip(first, self._watched, strict=True) if f >= 0)
+        if not bad:
+            return None
+        update = bad[0][0]
+        terms = ", ".join(k for f, k in bad if f == update)
+        what = (
+            "non-finite"
+            if self.loss_bound is None
+            else f"non-finite or beyond +-{self.loss_bound:g}"
+        )
+        return f"{terms} {what} at update {update}"
+
+    def reset_health(self) -> None:
+        """Forget the record (e.g. after a checkpoint was restored)."""
+        self._first_bad = None
 
     def __call__(self, update: int) -> dict[str, Tensor]:
         """The whole update number ``update``: due discriminator steps, sample, update."""
@@ -302,4 +358,3 @@ def _float_output(module: nn.Module, args: Any, output: Any) -> Any:
     if isinstance(output, tuple):
         return tuple(o.float() if isinstance(o, torch.Tensor) else o for o in output)
     return output
-

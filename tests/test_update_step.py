@@ -1,0 +1,186 @@
+"""``UpdateStep``: the one training step, built from the public pieces.
+
+The step's numbers against the step it replaced are ``tests/test_golden_traces.py``;
+here: a hand-written TorchRL loop over the same pieces gives the same weights, the
+discriminator cadence, bf16, compile, the packed replay storage, and bad arguments.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.data import (
+    ImmutableDatasetWriter,
+    RandomSampler,
+    TensorDictReplayBuffer,
+    TensorStorage,
+)
+
+from torchrl_gofar.data.packed_storage import PackedTensorStorage
+from torchrl_gofar.training import Trainer, UpdateStep
+
+
+def _config(cache: Path, run_dir: Path, algorithm: str = "gofar", **over) -> dict:
+    return {
+        "algorithm": {"name": algorithm, "hidden": [32, 32], "discriminator_hidden": [32, 32]}
+        if algorithm.startswith("gofar")
+        else {"name": algorithm, "hidden": [32, 32]},
+        "updates": 10,
+        "batch_size": 64,
+        "dataset": {"transitions": 500, "cache_dir": str(cache)},
+        "run_dir": str(run_dir),
+        "log": {"backend": "none"},
+        "progress": False,
+        **over,
+    }
+
+
+def _gap(a: dict, b: dict) -> float:
+    return max(
+        float((x - b[k]).abs().max() / x.abs().max().clamp_min(1e-6))
+        for k, x in a.items()
+        if x.is_floating_point()
+    )
+
+
+def test_a_hand_written_torchrl_loop_trains_what_the_recipe_trains(cache, tmp_path):
+    """The loop of docs/gofar_loss.md, over the trainer's own pieces, gives its weights."""
+    recipe = Trainer(_config(cache, tmp_path / "a"), log=lambda *_: None)
+    user = Trainer(_config(cache, tmp_path / "b"), log=lambda *_: None)
+    assert _gap(recipe.algorithm.state_dict(), user.algorithm.state_dict()) == 0
+    algo = user.algorithm
+    buffer, loss, disc_loss, reward = (
+        user.replay_buffer,
+        algo.loss,
+        algo.discriminator_loss,
+        algo.reward,
+    )
+    torch.manual_seed(5)
+    for k in range(10):
+        recipe.stepper(k)
+    torch.manual_seed(5)
+    for k in range(10):
+        batch = buffer.sample()
+        d = disc_loss(batch)
+        algo.discriminator_optimizer.zero_grad()
+        (d["loss_discriminator"] + d["loss_gradient_penalty"]).backward()
+        algo.discriminator_optimizer.step()
+        with torch.no_grad():
+            reward(batch)
+        out = loss(batch)
+        algo.optimizer.zero_grad()
+        (out["loss_value"] + out["loss_actor"]).backward()
+        algo.optimizer.step()
+        if (k + 1) % algo.target_update_every == 0:
+            algo.target_updater.step()
+    assert _gap(recipe.algorithm.state_dict(), user.algorithm.state_dict()) == 0
+    assert recipe.algorithm.optimizer.state  # it trained
+
+
+def test_the_discriminator_cycle_runs_its_steps_on_their_own_batches(cache, tmp_path):
+    cfg = _config(cache, tmp_path)
+    cfg["algorithm"]["discriminator_schedule"] = "cycle"
+    trainer = Trainer(cfg, log=lambda *_: None)
+    step = trainer.stepper
+    cycle = step.discriminator_cycle
+    assert cycle == 20 and step.discriminator_due(0) == cycle and step.discriminator_due(1) == 0
+    drawn = []
+    sample = step.sample
+    step.sample = lambda: drawn.append(1) or sample()
+    step(0)
+    assert len(drawn) == cycle + 1  # n discriminator batches + the update's own
+    opt = trainer.algorithm.discriminator_optimizer
+    assert all(int(s["step"]) == cycle for s in opt.state.values())
+    step(1)
+    assert len(drawn) == cycle + 2 and all(int(s["step"]) == cycle for s in opt.state.values())
+
+
+def test_bf16_trains_with_float32_weights_and_close_losses(cache, tmp_path):
+    fp32 = Trainer(_config(cache, tmp_path / "a"), log=lambda *_: None)
+    bf16 = Trainer(_config(cache, tmp_path / "b", precision="bf16"), log=lambda *_: None)
+    torch.manual_seed(0)
+    h32 = [fp32.stepper(k) for k in range(5)]
+    torch.manual_seed(0)
+    h16 = [bf16.stepper(k) for k in range(5)]
+    assert all(p.dtype == torch.float32 for p in bf16.algorithm.parameters())
+    for state in bf16.algorithm.optimizer.state.values():
+        assert state["exp_avg"].dtype == torch.float32
+    for a, b in zip(h32, h16, strict=True):
+        assert b["loss_value"].dtype == torch.float32 and torch.isfinite(b["loss_value"])
+        # bfloat16 keeps ~3 significant digits: the same losses to ~1e-2
+        torch.testing.assert_close(b["loss_value"], a["loss_value"], rtol=5e-2, atol=5e-2)
+    assert 0 < _gap(fp32.algorithm.state_dict(), bf16.algorithm.state_dict()) < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["gofar", "ddpg"])
+def test_the_compiled_step_equals_the_eager_step(cache, tmp_path, algorithm):
+    eager = Trainer(_config(cache, tmp_path / "a", algorithm), log=lambda *_: None)
+    compiled = Trainer(_config(cache, tmp_path / "b", algorithm, compile=True), log=print)
+    assert compiled.stepper.compiled and not eager.stepper.compiled
+    torch.manual_seed(3)
+    h_eager = [eager.stepper(k) for k in range(6)]
+    torch.manual_seed(3)
+    h_compiled = [compiled.stepper(k) for k in range(6)]
+    for a, b in zip(h_eager, h_compiled, strict=True):
+        for key in a:
+            torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-5, msg=key)
+    assert _gap(eager.algorithm.state_dict(), compiled.algorithm.state_dict()) < 1e-4
+
+
+def test_the_packed_storage_gives_the_plain_storages_batches(cache, tmp_path):
+    trainer = Trainer(_config(cache, tmp_path), log=lambda *_: None)
+    data = trainer.dataset.data
+    kw = {"sampler": RandomSampler(), "writer": ImmutableDatasetWriter(), "batch_size": 32}
+    packed = TensorDictReplayBuffer(storage=PackedTensorStorage(data), **kw)
+    plain = TensorDictReplayBuffer(storage=TensorStorage(data), **kw)
+    assert isinstance(trainer.replay_buffer.storage, PackedTensorStorage)
+    torch.manual_seed(1)
+    a = packed.sample()
+    torch.manual_seed(1)
+    b = plain.sample()
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in b.keys(True, True):
+        assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
+        assert torch.equal(a[key], b[key]), key
+    assert len(packed) == len(plain) == data.batch_size[0]
+    assert torch.equal(packed.storage.get(slice(3, 5))["action"], data["action"][3:5])
+
+
+def test_bad_arguments_are_refused(cache, tmp_path):
+    trainer = Trainer(_config(cache, tmp_path), log=lambda *_: None)
+    algo = trainer.algorithm
+    with pytest.raises(ValueError, match="together"):
+        UpdateStep(algo.loss, algo.optimizer, discriminator_loss=algo.discriminator_loss)
+    with pytest.raises(ValueError, match="precision"):
+        UpdateStep(algo.loss, algo.optimizer, precision="fp16")
+    with pytest.raises(ValueError, match="target_update_every"):
+        UpdateStep(algo.loss, algo.optimizer, target_update_every=0)
+    with pytest.raises(ValueError, match="no replay buffer"):
+        UpdateStep(algo.loss, algo.optimizer).sample()
+
+
+def test_the_library_losses_build_their_in_keys_at_construction(cache, tmp_path):
+    """Lazy in_keys made a compiled update recompile on its second call (its guard read
+    ``loss._in_keys is None``); TorchRL's own losses build them in ``__init__``."""
+    from torchrl_gofar.objectives import (
+        ActionableModelLoss,
+        GCSLLoss,
+        GoalDiscriminatorLoss,
+        GoFARLoss,
+        WGCSLLoss,
+    )
+
+    ours = (ActionableModelLoss, GCSLLoss, GoalDiscriminatorLoss, GoFARLoss, WGCSLLoss)
+    seen = set()
+    for algorithm in ("gofar", "gcsl", "wgcsl", "am"):
+        cfg = _config(cache, tmp_path / algorithm, algorithm)
+        built = Trainer(cfg, log=lambda *_: None, build_stepper=False)  # no step touched them
+        assert built.stepper is None
+        for loss in (built.algorithm.loss, built.algorithm.discriminator_loss):
+            if isinstance(loss, ours):
+                assert loss._in_keys is not None, type(loss).__name__
+                seen.add(type(loss))
+    assert seen == set(ours)
