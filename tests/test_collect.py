@@ -243,3 +243,38 @@ def test_direct_gym_collection_gives_the_torchrl_checksum(tmp_path, monkeypatch)
     monkeypatch.setattr(module, "_collect_shard", functools.partial(real, direct=False))
     torchrl = collect("FetchReach", "random", path=tmp_path / "torchrl", **kwargs)
     assert direct.checksum == torchrl.checksum
+
+
+def _collect_recipe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "collect_recipe_out", Path(__file__).parents[1] / "recipes" / "collect.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_collect_recipe_errors_name_the_out_path_given(tmp_path):
+    """``--out`` that cannot be written is said of ``--out``, not of the work directories kept
+    beside it (was: ``[Errno 20] Not a directory: '.../ds.shards'``)."""
+    recipe = _collect_recipe()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    args = ["--task", "FetchReach", "--episodes", "2", "--workers", "0"]
+    with pytest.raises(
+        SystemExit, match=rf"error: cannot write --out {blocker}/ds: {blocker} is not a directory"
+    ):
+        recipe.main([*args, "--out", str(blocker / "ds")])
+    out = tmp_path / "ds"
+    for work, extra in (
+        (tmp_path / "ds.shards", []),
+        (tmp_path / ".ds.expert", ["--mixture", "expert=0.5", "random=0.5"]),
+    ):
+        work.write_text("")  # the work directory cannot be made
+        with pytest.raises(OSError) as caught:
+            recipe.main([*args, *extra, "--out", str(out)])
+        assert str(caught.value) == f"[Errno 17] cannot write --out {out}: File exists"
+        work.unlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]

@@ -562,8 +562,9 @@ def test_save_cleans_what_an_interrupted_save_left_behind(task, tmp_path):
     assert not stale.exists() and not old.exists() and live.exists()
     # killed between moving the old dataset aside and moving the new one in: restored
     os.rename(path, tmp_path / ".data.old-456")
-    with pytest.raises(FileExistsError):
-        _dataset(task, seed=2).save(path)  # the previous dataset is back in place
+    with pytest.warns(UserWarning, match="restored the previous dataset from .data.old-456"):
+        with pytest.raises(FileExistsError):
+            _dataset(task, seed=2).save(path)  # the previous dataset is back in place
     assert EpisodicDataset.load(path).checksum == second.checksum
 
 
@@ -659,3 +660,140 @@ def test_a_full_disk_is_a_clear_error_not_a_signal(tmp_path):
         assert f"{mode} LOADS True" in out.stdout  # the previous dataset is intact
         assert f"{mode} LEFT ['ds']" in out.stdout  # no partial directory left behind
     assert "nothing was changed there" in out.stdout
+
+
+# --------------------------------------------------------------------------- crash-safe replace
+
+
+def _save_killed_at(ds, path, step):
+    """``ds.save(path, overwrite=True)`` in a forked child that dies (``os._exit``, no clean-up)
+    at ``step``: ``("before" | "after", n)`` the n-th rename in the dataset's directory, or
+    ``"removing_old"`` inside the removal of the dataset moved aside."""
+    import shutil
+
+    pid = os.fork()
+    if pid == 0:  # the child never returns into pytest
+        try:
+            renames = [0]
+            real_rename, parent = os.rename, str(path.parent)
+
+            def rename(src, dst, *args, **kwargs):
+                mine = os.path.dirname(os.path.abspath(src)) == parent
+                renames[0] += mine
+                if mine and step == ("before", renames[0]):
+                    os._exit(0)
+                real_rename(src, dst, *args, **kwargs)
+                if mine and step == ("after", renames[0]):
+                    os._exit(0)
+
+            os.rename = rename
+            if step == "removing_old":
+                shutil.rmtree = lambda *args, **kwargs: os._exit(0)
+            ds.save(path, overwrite=True)
+        finally:
+            os._exit(3)  # the save finished: the kill was never reached
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork to kill a save mid-way")
+@pytest.mark.parametrize(
+    ("step", "had_one", "loads", "note"),
+    [
+        (("before", 1), True, "old", None),
+        (("after", 1), True, "old", "restored the previous dataset"),  # between the renames
+        (("after", 2), True, "new", None),
+        ("removing_old", True, "new", None),
+        (("before", 1), False, "new", "restored the complete new copy"),  # a first save
+    ],
+)
+def test_a_save_killed_at_any_step_loses_no_dataset(task, tmp_path, step, had_one, loads, note):
+    """Killed before, between or after the two renames of a replace, or while removing the old
+    copy: the next load finds a dataset (restoring it, and saying so, when the path is missing;
+    was: 'no dataset at PATH' until the next save), and the next save cleans up."""
+    path = tmp_path / "ds"
+    old, new = _dataset(task, e=2, seed=1), _dataset(task, e=3, seed=2)
+    if had_one:
+        old.save(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # fork of a threaded process
+        _save_killed_at(new, path, step)
+    expected = (old if loads == "old" else new).compute_checksum()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = EpisodicDataset.load(path)
+    notes = [str(w.message) for w in caught if "was missing" in str(w.message)]
+    assert loaded.checksum == expected
+    if note is None:
+        assert not notes
+    else:
+        assert len(notes) == 1 and note in notes[0] and str(path) in notes[0], notes
+    third = _dataset(task, e=4, seed=3)
+    third.save(path, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    assert EpisodicDataset.load(path).checksum == third.checksum
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork to kill a save mid-way")
+def test_the_next_save_restores_a_dataset_killed_between_renames(task, tmp_path):
+    path = tmp_path / "ds"
+    old = _dataset(task, e=2, seed=1)
+    old.save(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        _save_killed_at(_dataset(task, e=3, seed=2), path, ("after", 1))
+    assert not path.exists()
+    with pytest.warns(UserWarning, match="restored the previous dataset"):
+        with pytest.raises(FileExistsError, match="overwrite=True"):
+            _dataset(task, e=4, seed=3).save(path)  # without overwrite: it is back, so refused
+    assert EpisodicDataset.load(path).checksum == old.checksum
+
+
+_FILE_SIZE_LIMIT_SCRIPT = r"""
+import os, resource, signal, sys, torch
+sys.path.insert(0, {tests!r})
+from toy_tasks import toy_task
+from torchrl_gofar.envs.registry import register_task
+from torchrl_gofar.data import EpisodicDataset, DatasetWriteError
+import torchrl_gofar.data.dataset_io as dataset_io
+task = register_task(toy_task("_FileSizeToy", 64, 3, 2, 50), overwrite=True)
+def make(e, seed):
+    g = torch.Generator().manual_seed(seed)
+    return EpisodicDataset.from_episodes(
+        torch.randn(e, 51, 64, generator=g), torch.randn(e, 51, 3, generator=g),
+        torch.randn(e, 50, 3, generator=g), torch.rand(e, 50, 2, generator=g) * 2 - 1, task=task)
+root = {root!r}
+small, big = make(4, 0), make(200, 1)  # observation files of 51 KiB and 2.5 MiB
+small.save(os.path.join(root, "ds"))
+resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, resource.RLIM_INFINITY))  # ulimit -f 1024
+for mode in ("checked", "written"):
+    if mode == "written":  # past the check: torch's own EFBIG, SIGXFSZ ignored
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        dataset_io._file_size_limit = lambda: None
+    try:
+        big.save(os.path.join(root, "ds"), overwrite=True)
+    except DatasetWriteError as err:
+        print(mode, "REFUSED", err)
+    print(mode, "LOADS", EpisodicDataset.load(os.path.join(root, "ds")).checksum == small.checksum)
+    print(mode, "LEFT", sorted(os.listdir(root)))
+"""
+
+
+def test_a_file_size_limit_is_a_clear_error_not_a_signal(tmp_path):
+    """A save over ``ulimit -f`` is a DatasetWriteError naming the limit, the path untouched,
+    whether the limit is seen first (no write: SIGXFSZ would kill the process) or only by a
+    write (was: ``RuntimeError: unable to resize file ... File too large (27)``)."""
+    import subprocess
+    import sys
+
+    script = _FILE_SIZE_LIMIT_SCRIPT.format(tests=str(Path(__file__).parent), root=str(tmp_path))
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])  # -25: SIGXFSZ
+    for mode in ("checked", "written"):
+        assert f"{mode} REFUSED [Errno 27] could not save the dataset to" in out.stdout, out.stdout
+        assert f"{mode} LOADS True" in out.stdout and f"{mode} LEFT ['ds']" in out.stdout
+    limit = "File too large (a file-size limit (ulimit -f) of 1.0 MiB per file; its largest file"
+    assert f"{limit} needs 2.4 MiB); nothing was changed there" in out.stdout
+    assert out.stdout.count("nothing was changed there") == 2

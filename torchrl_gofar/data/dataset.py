@@ -542,18 +542,17 @@ class EpisodicDataset:
     ) -> Path:
         """Write the dataset to the directory ``path``, atomically.
 
-        The tensors are written as tensordict memory-mapped files under
-        ``path/data/`` and described in ``path/metadata.json`` (written last).
-        Everything goes to a hidden temporary sibling directory first, is
-        fsync'ed, then renamed to ``path``: an interrupted save leaves no
-        directory that loads. An existing ``path`` is refused unless
-        ``overwrite=True`` (and then only if it is a dataset or empty).
+        The tensors are written as raw memory-mapped files under ``path/data/``
+        and described in ``path/metadata.json`` (written last), in a hidden
+        temporary sibling directory, fsync'ed, then renamed to ``path``. An
+        existing ``path`` is refused unless ``overwrite=True`` (and then only if
+        it is a dataset or empty); killed between the two renames of a replace,
+        the next load or save puts the previous dataset back (with a warning).
 
-        The files' disk blocks are reserved before any byte is written through
-        the memory map, so a full disk is a :class:`DatasetWriteError` (the
-        temporary directory removed, an existing dataset at ``path`` intact),
-        never a ``SIGBUS``. NaN / inf in a float column is refused unless
-        ``allow_nonfinite=True``.
+        Disk blocks are reserved before any byte is written through the memory
+        map, and ``ulimit -f`` is checked first, so a full disk or a file-size
+        limit is a :class:`DatasetWriteError` (nothing changed at ``path``),
+        never a signal. NaN / inf is refused unless ``allow_nonfinite=True``.
 
         Returns:
             the path written.
@@ -574,7 +573,7 @@ class EpisodicDataset:
         device: torch.device | str = "cpu",
         allow_nonfinite: bool = False,
     ) -> EpisodicDataset:
-        """Load a dataset written by :meth:`save`, memory-mapping its tensors.
+        """Load a dataset written by :meth:`save`, memory-mapping its tensors (never unpickling).
 
         Args:
             path: the dataset directory.
@@ -594,8 +593,8 @@ class EpisodicDataset:
             FileNotFoundError: no directory at ``path``.
             DatasetFormatError: not a dataset (e.g. an interrupted save) or an
                 unknown format version.
-            DatasetCorruptedError: missing / truncated / modified files or
-                metadata.
+            DatasetCorruptedError: missing / truncated / modified files or metadata, or
+                a file in ``data/`` that ``metadata.json`` does not declare (e.g. a pickle).
             DatasetTaskMismatchError: the dataset was collected for another task.
         """
         return _load(cls, path, task, verify=verify, device=device, allow_nonfinite=allow_nonfinite)

@@ -30,6 +30,8 @@ def _as_tensor(x, name: str) -> Tensor:
     arr = np.asarray(x)
     if arr.dtype.kind not in "biuf":
         raise DatasetError(f"{name} has dtype {arr.dtype}; expected a numeric array.")
+    if not arr.dtype.isnative:  # e.g. a big-endian array from a file: torch reads native only
+        arr = arr.astype(arr.dtype.newbyteorder("="))
     return torch.as_tensor(arr)
 
 

@@ -13,6 +13,7 @@ See ``docs/data.md`` for the format itself.
 from __future__ import annotations
 
 import errno
+import glob
 import hashlib
 import json
 import os
@@ -22,10 +23,11 @@ import shutil
 from collections.abc import Mapping, Sequence
 from importlib import metadata as importlib_metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from torch import Tensor
 
 from torchrl_gofar.data.errors import DatasetCorruptedError, DatasetFormatError
@@ -242,6 +244,92 @@ def _check_files(
             )
 
 
+# --------------------------------------------------------------------------- the tensor tree
+
+_LAYOUT_FILE = "meta.json"  # tensordict's layout file, one per directory of the tree
+_TENSORDICT_TYPES = ("<class 'tensordict._td.TensorDict'>", str(TensorDict))
+
+
+def _check_tree(path: Path, meta: Mapping[str, Any]) -> None:
+    """Refuse, before anything is read, every entry of ``data/`` that ``metadata.json``
+    does not declare as a tensor file or as one of tensordict's ``meta.json`` layout files.
+
+    A dataset holds only raw tensor bytes, memory-mapped, and JSON. A tensordict
+    tree may also hold non-tensor entries (``NonTensorData``) that tensordict's
+    own loader unpickles (running any code the pickle names): such an entry in
+    a ``meta.json``, a pickle file, a symbolic link, or any file not declared is
+    refused by name. Only the JSON of the ``meta.json`` files is parsed here.
+    """
+    tensor_files = {info["file"] for info in meta["tensors"].values()}
+    tree_files = set(meta.get("tree_files", {}))
+    for rel in sorted(tree_files):
+        if Path(rel).name != _LAYOUT_FILE:
+            raise DatasetCorruptedError(
+                f"{path}: metadata.json lists {rel} as a layout file; only tensordict's "
+                f"{_LAYOUT_FILE} files are (refused before reading anything)."
+            )
+    root = path / DATA_DIR
+    if root.is_symlink() or not root.is_dir():
+        raise DatasetCorruptedError(f"{path}: {DATA_DIR}/ is missing or not a directory.")
+    pending = [root]
+    while pending:
+        with os.scandir(pending.pop()) as entries:
+            for entry in entries:
+                rel = Path(entry.path).relative_to(path).as_posix()
+                if entry.is_symlink():
+                    _refuse_entry(path, rel, "a symbolic link")
+                elif entry.is_dir(follow_symlinks=False):
+                    pending.append(Path(entry.path))
+                elif not entry.is_file(follow_symlinks=False):
+                    _refuse_entry(path, rel, "not a regular file")
+                elif rel not in tensor_files and rel not in tree_files:
+                    _refuse_entry(path, rel, "not a file of this dataset")
+    for rel in sorted(tree_files):
+        _check_layout_file(path, rel, meta["tensors"])
+
+
+def _refuse_entry(path: Path, rel: str, what: str) -> NoReturn:
+    if Path(rel).suffix in (".pickle", ".pkl", ".pt"):
+        what = "a pickle file (unpickling it could run any code)"
+    raise DatasetCorruptedError(
+        f"{path}: {rel} is {what}; a dataset holds only the tensor files and layout files "
+        "its metadata.json declares. Refused before reading anything."
+    )
+
+
+def _check_layout_file(path: Path, rel: str, tensors: Mapping[str, Any]) -> None:
+    """A tensordict ``meta.json`` may only describe the declared tensors and sub-directories."""
+    full = path / rel
+    prefix = Path(rel).parent.relative_to(DATA_DIR).as_posix()
+    prefix = "" if prefix == "." else f"{prefix}/"
+    try:
+        layout = json.loads(full.read_bytes()) if full.is_file() else {}
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise DatasetCorruptedError(f"{path}: {rel} is not valid JSON: {err}") from None
+    if not isinstance(layout, dict):
+        raise DatasetCorruptedError(f"{path}: {rel} must hold a JSON object.")
+    for key, entry in layout.items():
+        where = f"{path}: {rel} entry {key!r}"
+        if not isinstance(entry, dict):  # a plain field; tensordict reads only these two
+            if (key == "_type" and entry not in _TENSORDICT_TYPES) or (
+                key == "_is_non_tensor" and entry
+            ):
+                raise DatasetCorruptedError(
+                    f"{where} makes {prefix or 'the tree'} a non-tensor entry ({entry!r}), which "
+                    "tensordict unpickles (running any code); refused."
+                )
+        elif "type" in entry:
+            if entry["type"] != "TensorDict":
+                raise DatasetCorruptedError(
+                    f"{where} is a {entry['type']!r}, not a tensor; refused (tensordict "
+                    "unpickles non-tensor entries, which can run any code)."
+                )
+        elif f"{prefix}{key}" not in tensors:
+            raise DatasetCorruptedError(
+                f"{where} describes a tensor that metadata.json does not declare; refused."
+            )
+
+
 # --------------------------------------------------------------------------- durable writes
 
 
@@ -303,16 +391,92 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _clean_leftovers(path: Path) -> None:
-    """Remove what an interrupted earlier save of ``path`` left behind.
+def _writer_pid(leftover: Path, prefix: str) -> int | None:
+    """The pid in ``<prefix><pid>-<hex>``; ``None`` for names without one (older saves)."""
+    pid, sep, _ = leftover.name[len(prefix) :].partition("-")
+    return int(pid) if sep and pid.isdigit() else None
 
+
+def _writer_alive(leftover: Path, prefix: str) -> bool:
+    """Whether another live process may still be writing ``leftover`` (never this one)."""
+    pid = _writer_pid(leftover, prefix)
+    return pid is not None and pid != os.getpid() and _pid_alive(pid)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.lstat().st_mtime
+    except OSError:  # removed meanwhile
+        return 0.0
+
+
+def _remove_old(old: Path) -> None:
+    """Remove a dataset moved aside: ``metadata.json`` first, so that a removal cut short
+    never leaves a copy that :func:`_restore_interrupted` would take for a complete one."""
+    (old / METADATA_FILE).unlink(missing_ok=True)
+    _remove_tree(old)
+
+
+def _is_complete(candidate: Path) -> bool:
+    """A leftover directory with a valid ``metadata.json`` and every file it lists, at its size."""
+    if candidate.is_symlink() or not candidate.is_dir():
+        return False
+    try:
+        meta = _read_metadata(candidate)
+        _check_files(candidate, meta["tensors"], meta.get("tree_files", {}))
+    except (DatasetCorruptedError, DatasetFormatError, OSError):
+        return False
+    return True
+
+
+def _restore_interrupted(path: Path) -> str | None:
+    """Put a complete copy back at a missing ``path``; what was done, or ``None``.
+
+    A save replaces a dataset by two renames (``path`` -> ``.<name>.old-<pid>-*``,
+    then ``.<name>.partial-<pid>-*`` -> ``path``); killed between them, it leaves
+    ``path`` missing with both copies hidden. The previous dataset (the last one
+    a save completed) is moved back; without one, a complete new copy of a dead
+    writer is moved in (a first save killed just before its rename). Copies of
+    a live writer are left alone: it is still saving.
+    """
+    if path.exists() or path.is_symlink() or not path.parent.is_dir():
+        return None
+    name = glob.escape(path.name)
+    old_prefix, new_prefix = f".{path.name}{_OLD_MARK}", f".{path.name}{_PARTIAL_MARK}"
+    candidates = [
+        (leftover, prefix, what)
+        for pattern, prefix, what in (
+            (f".{name}{_OLD_MARK}*", old_prefix, "the previous dataset"),
+            (f".{name}{_PARTIAL_MARK}*", new_prefix, "the complete new copy"),
+        )
+        for leftover in sorted(path.parent.glob(pattern), key=_mtime, reverse=True)
+    ]
+    for leftover, prefix, what in candidates:
+        if _writer_alive(leftover, prefix) or not _is_complete(leftover):
+            continue
+        try:
+            os.rename(leftover, path)
+        except OSError:  # another process restored it first
+            return None
+        _fsync_path(path.parent)
+        return (
+            f"{path} was missing: a save of it was interrupted between its two renames; "
+            f"restored {what} from {leftover.name}"
+        )
+    return None
+
+
+def _clean_leftovers(path: Path) -> str | None:
+    """Remove what an interrupted earlier save of ``path`` left behind; a restore's note.
+
+    First a missing ``path`` is restored (:func:`_restore_interrupted`). Then
     ``.<name>.partial-<pid>-*``: a half-written dataset, removed once its writer
     is dead (those of other datasets in the same directory too: they only hold
-    disk space, and a full disk is the usual way such a save dies).
+    disk space, and a full disk is the usual way such a save dies), and
     ``.<name>.old-*``: the previous dataset, moved aside just before the new one
-    took its place; removed when ``path`` holds a dataset, moved back to
-    ``path`` when the interruption came between the two renames.
+    took its place, removed unless a live writer is still replacing it.
     """
+    note = _restore_interrupted(path)
     own = f".{path.name}{_PARTIAL_MARK}"
     for leftover in path.parent.glob(f".*{_PARTIAL_MARK}*"):
         if leftover.name.startswith(own):
@@ -323,8 +487,8 @@ def _clean_leftovers(path: Path) -> None:
             continue
         if leftover.is_dir() and (not pid.isdigit() or not _pid_alive(int(pid))):
             _remove_tree(leftover)
-    for leftover in sorted(path.parent.glob(f".{path.name}{_OLD_MARK}*")):
-        if not path.exists() and (leftover / METADATA_FILE).is_file():
-            os.rename(leftover, path)  # the interrupted save never replaced it: restore
-        else:
-            _remove_tree(leftover)
+    old_prefix = f".{path.name}{_OLD_MARK}"
+    for leftover in path.parent.glob(f".{glob.escape(path.name)}{_OLD_MARK}*"):
+        if not _writer_alive(leftover, old_prefix):
+            _remove_old(leftover)
+    return note

@@ -16,6 +16,8 @@ import errno
 import hashlib
 import json
 import os
+import re
+import resource
 import shutil
 import uuid
 import warnings
@@ -25,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 
 from torchrl_gofar._machine import machine_description
 from torchrl_gofar.data.dataset_format import (
@@ -37,6 +39,7 @@ from torchrl_gofar.data.dataset_format import (
     FORMAT_VERSION,
     METADATA_FILE,
     _check_files,
+    _check_tree,
     _clean_leftovers,
     _dtype_str,
     _fsync_path,
@@ -45,8 +48,10 @@ from torchrl_gofar.data.dataset_format import (
     _metadata_digest,
     _package_versions,
     _read_metadata,
+    _remove_old,
     _remove_tree,
     _reserve,
+    _restore_interrupted,
 )
 from torchrl_gofar.data.dataset_layout import _check_dims, _leaves, check_finite
 from torchrl_gofar.data.errors import (
@@ -73,7 +78,9 @@ def _save(
     if not allow_nonfinite:
         check_finite(ds.data, f"saving to {path}")
     if path.parent.exists():
-        _clean_leftovers(path)  # may restore a dataset an interrupted save moved aside
+        # may restore a dataset an interrupted save moved aside
+        if (note := _clean_leftovers(path)) is not None:
+            warnings.warn(note, stacklevel=3)  # the caller of EpisodicDataset.save
     _check_target(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}{_PARTIAL_MARK}{os.getpid()}-{uuid.uuid4().hex[:12]}"
@@ -82,26 +89,67 @@ def _save(
         try:
             meta = _write_tree(ds, tmp)
             _fsync_tree(tmp)
-        except OSError as err:
-            if err.errno not in _DISK_FULL:
+        except (OSError, RuntimeError) as err:
+            code = _write_errno(err)
+            if code not in _DISK_FULL:
                 raise
-            raise DatasetWriteError(
-                err.errno,
-                f"could not save the dataset to {path}: {os.strerror(err.errno)} "
-                f"(it needs {_nbytes(ds.data) / 2**20:.1f} MiB); nothing was changed there",
-            ) from None
-        if path.exists():
-            old = path.parent / f".{path.name}{_OLD_MARK}{uuid.uuid4().hex[:12]}"
-            os.rename(path, old)
-            os.rename(tmp, path)
-            _remove_tree(old)
-        else:
-            os.rename(tmp, path)
-        _fsync_path(path.parent)
+            raise DatasetWriteError(code, _write_error_message(ds, path, code)) from None
+        _replace(tmp, path)
     except BaseException:
         _remove_tree(tmp)
         raise
     return path, meta
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    """Move the complete copy ``tmp`` to ``path``, the dataset there (if any) aside first.
+
+    Killed between the two renames, the save leaves ``path`` missing: the next
+    load or save restores the previous dataset (:func:`_restore_interrupted`).
+    """
+    if not path.exists():
+        os.rename(tmp, path)
+        _fsync_path(path.parent)
+        return
+    old = path.parent / f".{path.name}{_OLD_MARK}{os.getpid()}-{uuid.uuid4().hex[:12]}"
+    os.rename(path, old)
+    try:
+        os.rename(tmp, path)
+    except BaseException:
+        os.rename(old, path)  # the previous dataset back in place
+        raise
+    _fsync_path(path.parent)
+    _remove_old(old)
+
+
+def _write_errno(err: OSError | RuntimeError) -> int | None:
+    """The errno of a failed write; torch's file mapping reports it as ``RuntimeError: ... (27)``."""
+    if isinstance(err, OSError):
+        return err.errno
+    found = re.search(r"\((\d+)\)\s*$", str(err))
+    return int(found.group(1)) if found else None
+
+
+def _write_error_message(ds: EpisodicDataset, path: Path, code: int) -> str:
+    """``could not save the dataset to PATH: <why> (<what it needs>); nothing was changed there``."""
+    needed = f"it needs {_nbytes(ds.data) / 2**20:.1f} MiB"
+    if code == errno.EFBIG:
+        limit = _file_size_limit()
+        largest = max(t.numel() * t.element_size() for t in _leaves(ds.data).values())
+        of = "" if limit is None else f" of {limit / 2**20:.1f} MiB per file"
+        needed = (
+            f"a file-size limit (ulimit -f){of}; its largest file needs {largest / 2**20:.1f} MiB"
+        )
+    return (
+        f"could not save the dataset to {path}: {os.strerror(code)} ({needed}); nothing was "
+        "changed there"
+    )
+
+
+def _file_size_limit() -> int | None:
+    """The soft ``RLIMIT_FSIZE`` in bytes (``ulimit -f``), ``None`` when unlimited or unknown."""
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    return None if soft == resource.RLIM_INFINITY else soft
 
 
 def _check_target(path: Path, overwrite: bool) -> None:
@@ -126,6 +174,10 @@ def _write_tree(ds: EpisodicDataset, root: Path) -> dict:
     free = shutil.disk_usage(root).free
     if needed > free:
         raise OSError(errno.ENOSPC, f"{needed} bytes to write, {free} free")
+    limit = _file_size_limit()
+    largest = max(t.numel() * t.element_size() for t in _leaves(data).values())
+    if limit is not None and largest > limit:  # a write past it is EFBIG (or SIGXFSZ)
+        raise OSError(errno.EFBIG, f"a {largest}-byte file, the limit is {limit}")
     # A write through a memory map into a sparse file faults (SIGBUS) when the disk
     # is full; reserving every file's blocks first turns that into an ENOSPC here.
     written = data.memmap_like(root / DATA_DIR, existsok=False)
@@ -199,10 +251,18 @@ def _load(
     device: torch.device | str,
     allow_nonfinite: bool,
 ) -> EpisodicDataset:
-    """Load and check the dataset at ``path`` (see :meth:`EpisodicDataset.load`)."""
+    """Load and check the dataset at ``path`` (see :meth:`EpisodicDataset.load`).
+
+    Nothing in the directory is ever unpickled: only ``metadata.json`` and
+    tensordict's ``meta.json`` files are parsed (as JSON), and only the tensor
+    files ``metadata.json`` declares are memory-mapped, as raw bytes.
+    """
     path = Path(path).absolute()
+    if (note := _restore_interrupted(path)) is not None:
+        warnings.warn(note, stacklevel=3)  # the caller of EpisodicDataset.load
     _check_dataset_dir(path)
     meta = _read_metadata(path)
+    _check_tree(path, meta)
     task_obj = _resolve_task(meta, task, path)
     tensors = meta["tensors"]
     _check_files(path, tensors, meta.get("tree_files", {}))
@@ -213,7 +273,7 @@ def _load(
             f"loading {path} without checksum verification (verify=False).",
             stacklevel=3,  # the caller of EpisodicDataset.load
         )
-    data = _memmap_tensors(path, tensors)
+    data = _memmap_tensors(path, tensors, meta["num_transitions"])
     if torch.device(device).type != "cpu":
         data = data.to(device)
     return _build_loaded(cls, data, task_obj, meta, path, allow_nonfinite)
@@ -276,27 +336,31 @@ def _verify_checksums(path: Path, meta: Mapping[str, Any]) -> None:
         raise DatasetCorruptedError(f"content checksum mismatch for {path}.")
 
 
-def _memmap_tensors(path: Path, tensors: Mapping[str, Mapping[str, Any]]) -> TensorDictBase:
-    """Memory-map the tensor tree; its keys, dtypes and shapes must be those listed."""
-    try:
-        data = TensorDict.load_memmap(path / DATA_DIR)
-    except Exception as err:  # tensordict's own meta.json files are damaged
-        raise DatasetCorruptedError(
-            f"could not memory-map the tensors of {path}: {type(err).__name__}: {err}"
-        ) from err
-    loaded = _leaves(data)
-    if set(loaded) != set(tensors):
-        raise DatasetCorruptedError(
-            f"{path}: the tensor files hold {sorted(loaded)}, metadata.json lists "
-            f"{sorted(tensors)}."
-        )
+def _memmap_tensors(
+    path: Path, tensors: Mapping[str, Mapping[str, Any]], num_transitions: int
+) -> TensorDictBase:
+    """Memory-map the declared tensor files (raw C-order bytes) into one TensorDict.
+
+    The tree is built here from ``metadata.json``'s list, not by
+    ``TensorDict.load_memmap``, which would also load (unpickle) non-tensor
+    entries named by the layout files.
+    """
+    data = TensorDict({}, batch_size=[num_transitions], device="cpu")
     for key, info in tensors.items():
-        t = loaded[key]
-        if _dtype_str(t.dtype) != info["dtype"] or list(t.shape) != info["shape"]:
+        dtype = getattr(torch, info["dtype"], None)
+        if not isinstance(dtype, torch.dtype):
+            raise DatasetCorruptedError(f"{path}: {key!r} has an unknown dtype {info['dtype']!r}.")
+        shape = torch.Size(info["shape"])
+        try:
+            if shape.numel() == 0:
+                tensor = torch.empty(shape, dtype=dtype)
+            else:
+                tensor = MemoryMappedTensor.from_filename(path / info["file"], dtype, shape)
+            data.set(tuple(key.split("/")), tensor)
+        except (RuntimeError, ValueError, OSError) as err:
             raise DatasetCorruptedError(
-                f"{path}: {key!r} is {_dtype_str(t.dtype)}{list(t.shape)} in the tensor "
-                f"tree but {info['dtype']}{info['shape']} in metadata.json."
-            )
+                f"{path}: could not memory-map {key!r} ({info['file']}): {err}"
+            ) from None
     return data
 
 

@@ -3,24 +3,22 @@
 - :func:`load_gofar_pickle` / :func:`save_gofar_pickle`: a pickled dict
   ``'o' [N, T+1, obs]``, ``'ag' [N, T+1, goal]``, ``'g' [N, T, goal]``,
   ``'u' [N, T, act]`` to and from :class:`EpisodicDataset`.
-- :class:`RestrictedUnpickler`: the unpickler that reads it, rebuilding only
-  numpy arrays and plain containers; the opcodes' declared lengths are checked
-  against the file's bytes before anything is unpickled.
+- :class:`RestrictedUnpickler` (from :mod:`~torchrl_gofar.data._safe_pickle`):
+  the unpickler that reads it, rebuilding only numpy arrays and plain
+  containers; declared lengths, nesting depth and the sizes asked of its
+  constructors are checked before anything is built.
 
 Re-exported by :mod:`torchrl_gofar.data.importers`.
 """
 
 from __future__ import annotations
 
-import _compat_pickle
-import collections
-import importlib
 import io
 import os
 import pickle
-import pickletools
+import reprlib
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +27,7 @@ import torch
 
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data._import_common import _file_sha256, _naming
+from torchrl_gofar.data._safe_pickle import RestrictedUnpickler, _scan_pickle
 from torchrl_gofar.data.dataset import (
     DatasetError,
     DatasetTaskMismatchError,
@@ -39,112 +38,45 @@ from torchrl_gofar.envs.registry import GoalTask, get_task
 __all__ = ["RestrictedUnpickler", "load_gofar_pickle", "save_gofar_pickle"]
 
 
-def _numpy_internal(submodule: str, name: str):
-    # numpy >= 2 keeps these in numpy._core, numpy 1.x in numpy.core; try the
-    # new location first so that numpy 2 emits no deprecation warning
-    for module in (f"numpy._core.{submodule}", f"numpy.core.{submodule}"):
-        try:
-            mod = importlib.import_module(module)
-        except ImportError:
-            continue
-        if hasattr(mod, name):
-            return getattr(mod, name)
-    raise pickle.UnpicklingError(f"this numpy has no {submodule}.{name}")
-
-
-def _latin1_encode(obj, encoding="latin1"):
-    # protocol-2 pickles store bytes as _codecs.encode(str, "latin1")
-    if encoding not in ("latin1", "latin-1") or not isinstance(obj, str):
-        raise pickle.UnpicklingError(
-            f"forbidden call _codecs.encode(..., {encoding!r}): only latin1 byte strings are allowed"
-        )
-    return obj.encode("latin1")
-
-
-# (module, name) -> how to resolve it; nothing outside this table is ever imported
-_ALLOWED_GLOBALS: dict[tuple[str, str], Callable[[], Any]] = {
-    **{
-        (f"numpy.{core}.multiarray", "_reconstruct"): (
-            lambda: _numpy_internal("multiarray", "_reconstruct")
-        )
-        for core in ("core", "_core")
-    },
-    **{
-        (f"numpy.{core}.multiarray", "scalar"): (lambda: _numpy_internal("multiarray", "scalar"))
-        for core in ("core", "_core")
-    },
-    **{
-        (f"numpy.{core}.numeric", "_frombuffer"): (
-            lambda: _numpy_internal("numeric", "_frombuffer")
-        )
-        for core in ("core", "_core")
-    },
-    ("numpy", "ndarray"): lambda: np.ndarray,
-    ("numpy", "dtype"): lambda: np.dtype,
-    ("collections", "OrderedDict"): lambda: collections.OrderedDict,
-    ("builtins", "set"): lambda: set,
-    ("builtins", "frozenset"): lambda: frozenset,
-    ("builtins", "bytearray"): lambda: bytearray,
-    ("_codecs", "encode"): lambda: _latin1_encode,
-}
-
-
-class RestrictedUnpickler(pickle.Unpickler):
-    """An unpickler that only rebuilds numpy arrays / dtypes / scalars and plain containers.
-
-    Any other global (a class or a function, e.g. ``os.system`` reached via
-    ``__reduce__``) is refused with a :class:`pickle.UnpicklingError` naming
-    it, before anything is imported or called. Persistent ids are refused too.
-    """
-
-    def find_class(self, module: str, name: str):
-        # protocol < 3 pickles name Python 2 modules (e.g. __builtin__.set);
-        # map them as pickle.Unpickler.find_class does, then look them up
-        if (module, name) in _compat_pickle.NAME_MAPPING:
-            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
-        elif module in _compat_pickle.IMPORT_MAPPING:
-            module = _compat_pickle.IMPORT_MAPPING[module]
-        resolve = _ALLOWED_GLOBALS.get((module, name))
-        if resolve is None:
-            raise pickle.UnpicklingError(
-                f"forbidden global {module}.{name} in the pickle: only numpy arrays and plain "
-                "containers are allowed (refusing to load a file that could execute code)."
-            )
-        return resolve()
-
-    def persistent_load(self, pid):
-        raise pickle.UnpicklingError("forbidden persistent id in the pickle.")
-
-
 def _check_pickle_lengths(path: Path, data: bytes) -> None:
-    """Refuse a pickle whose opcodes declare more bytes than the file holds.
+    """Refuse a pickle whose opcodes declare more bytes than the file holds, nest too deep,
+    or point past their memo (:func:`~torchrl_gofar.data._safe_pickle._scan_pickle`).
 
     The unpickler allocates a declared length before reading it (a 60-byte file
     can ask for 10 TiB: ``MemoryError``); ``pickletools.genops`` over the bytes in
     memory reads at most what is there, so the scan itself is bounded.
     """
     try:
-        for _ in pickletools.genops(io.BytesIO(data)):
-            pass
-    except ValueError as err:
-        raise DatasetError(
-            f"{path} is not a valid pickle ({err}); refused before allocating anything "
-            "(a truncated, corrupt or crafted file)."
-        ) from None
+        _scan_pickle(data)
+    except DatasetError as err:
+        raise DatasetError(f"{path}: {err}") from None
 
 
 def _safe_pickle_load(path: Path) -> Any:
-    data = path.read_bytes()
-    _check_pickle_lengths(path, data)
+    """The object pickled in ``path``, read by :class:`RestrictedUnpickler`; one-line errors."""
     try:
-        # arrays are rebuilt from bytes present in the file: numpy checks their sizes
+        data = path.read_bytes()
+    except OSError as err:
+        raise DatasetError(f"cannot read {path}: {err.strerror or err}") from None
+    try:
         return RestrictedUnpickler(io.BytesIO(data)).load()
     except pickle.UnpicklingError as err:
         raise pickle.UnpicklingError(f"{path}: {err}") from None
+    except DatasetError as err:
+        raise DatasetError(f"{path}: {err}") from None
+    except (MemoryError, RecursionError, OverflowError) as err:
+        raise DatasetError(
+            f"{path}: the pickle could not be rebuilt ({type(err).__name__}); refused"
+        ) from None
     except (EOFError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
         raise DatasetError(
             f"{path} is not a valid (or is a truncated) pickle: {type(err).__name__}: {err}"
         ) from None
+
+
+def _key_name(key: Any) -> str:
+    """A buffer key for a message: a string as is, anything else shortened (never a huge repr)."""
+    return key if isinstance(key, str) else reprlib.repr(key)
 
 
 def load_gofar_pickle(
@@ -178,7 +110,7 @@ def load_gofar_pickle(
         raise DatasetError(f"{path} holds a {type(obj).__name__}; expected a dict of arrays.")
     missing = [k for k in ("o", "ag", "g", "u") if k not in obj]
     if missing:
-        raise DatasetError(f"{path} lacks the keys {missing} (has {sorted(map(str, obj))}).")
+        raise DatasetError(f"{path} lacks the keys {missing} (has {sorted(map(_key_name, obj))}).")
     arrays = {}
     for key in ("o", "ag", "g", "u"):
         value = obj[key]
@@ -217,7 +149,7 @@ def load_gofar_pickle(
             "format": "gofar_pickle",
             "path": str(path.absolute()),
             "sha256": _file_sha256(path),
-            "ignored_keys": sorted(str(k) for k in obj if k not in ("o", "ag", "g", "u")),
+            "ignored_keys": sorted(_key_name(k) for k in obj if k not in ("o", "ag", "g", "u")),
         },
     }
     meta.update(metadata or {})

@@ -12,6 +12,7 @@ Re-exported by :mod:`torchrl_gofar.data.importers`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -118,27 +119,59 @@ def _check_h5_dataset(ds, where: str, budget: list[float]) -> None:
     budget[0] -= nbytes
 
 
+def _check_link(h5py, group, key: str, member: str) -> None:
+    """Refuse ``group[key]`` if it is, or leads through, an external link (soft links followed)."""
+    link = group.get(key, getlink=True)
+    if isinstance(link, h5py.ExternalLink):
+        raise DatasetError(
+            f"{member} is an external link to {link.filename!r}: it links to another file; refused."
+        )
+    if isinstance(link, h5py.SoftLink):
+        _check_soft_link(h5py, group, link.path, member, hops=1)
+
+
+def _check_soft_link(h5py, group, target: str, member: str, hops: int) -> None:
+    """Walk a soft link's ``target`` (from ``group``, where the link is) one name at a time.
+
+    h5py resolves a soft link by its path, following any external link on the
+    way into another file: every step of the path is checked here first, soft
+    links on it followed in turn (at most ``_MINARI_MAX_DEPTH`` of them).
+    """
+    if hops > _MINARI_MAX_DEPTH:
+        raise DatasetError(f"{member} is a chain of more than {_MINARI_MAX_DEPTH} soft links.")
+    current = group.file["/"] if target.startswith("/") else group
+    parts = [p for p in target.split("/") if p not in ("", ".")]
+    for i, part in enumerate(parts):
+        if not isinstance(current, h5py.Group) or part not in current:
+            raise DatasetError(f"{member} is a soft link to {target!r}, which does not exist.")
+        link = current.get(part, getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            raise DatasetError(
+                f"{member} is a soft link to {target!r}, which leads through an external link "
+                f"to {link.filename!r}: another file; refused."
+            )
+        if isinstance(link, h5py.SoftLink):
+            _check_soft_link(h5py, current, link.path, member, hops + 1)
+        if i < len(parts) - 1:
+            current = current.get(part)
+
+
 def _check_h5_tree(h5py, group, where: str, budget: list[float], depth: int = 0) -> None:
     """Refuse, anywhere under ``group``, what an untrusted file could abuse; reads no data.
 
-    Refused: external links (another file's data), dangling links, external
-    raw storage (the bytes of any file on disk presented as a dataset),
-    virtual datasets, groups nested deeper than ``_MINARI_MAX_DEPTH`` (a cycle
-    of hard links), and declared sizes beyond ``budget`` (bytes left, shared
-    by every dataset of the file) -- all before anything is allocated. Every
-    dataset is checked, whichever reader reads it later (minari also reads
-    ``infos``).
+    Refused: external links (another file's data), also behind soft links,
+    dangling links, external raw storage (the bytes of any file on disk
+    presented as a dataset), virtual datasets, groups nested deeper than
+    ``_MINARI_MAX_DEPTH`` (a cycle of hard links), and declared sizes beyond
+    ``budget`` (bytes left, shared by every dataset of the file) -- all before
+    anything is allocated. Every dataset is checked, whichever reader reads it
+    later (minari also reads ``infos``).
     """
     if depth > _MINARI_MAX_DEPTH:
         raise DatasetError(f"{where} nests groups deeper than {_MINARI_MAX_DEPTH}; refused.")
     for key in group:
         member = f"{where}/{key}"
-        link = group.get(key, getlink=True)
-        if isinstance(link, h5py.ExternalLink):
-            raise DatasetError(
-                f"{member} is an external link to {link.filename!r}: it links to another "
-                "file; refused."
-            )
+        _check_link(h5py, group, key, member)
         obj = group.get(key)
         if obj is None:
             raise DatasetError(f"{member} is a dangling link; refused.")
@@ -166,8 +199,31 @@ def _check_minari_layout(h5py, group, where: str) -> None:
         raise DatasetError(f"{where}/actions must be one array (a Box space).")
 
 
+@contextlib.contextmanager
+def _h5_errors(h5_path: Path):
+    """h5py's errors on a damaged file (``OSError``, ``RuntimeError``, ``KeyError``...) as one
+    line naming the file."""
+    try:
+        yield
+    except DatasetError:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
+        text = err.args[0] if isinstance(err, KeyError) and err.args else err
+        raise DatasetError(
+            f"{h5_path} is not a readable HDF5 file (truncated or corrupted?): "
+            f"{type(err).__name__}: {text}"
+        ) from None
+
+
 def _scan_minari_file(h5py, h5_path: Path, meta_path: Path | None, minari_meta: dict) -> list[str]:
     """Check the whole file before any reader touches its data; the episode groups, in order."""
+    with _h5_errors(h5_path):
+        return _scan_minari_groups(h5py, h5_path, meta_path, minari_meta)
+
+
+def _scan_minari_groups(
+    h5py, h5_path: Path, meta_path: Path | None, minari_meta: dict
+) -> list[str]:
     # what a file of this size can honestly decompress to (float data rarely compresses
     # 20x; the margin keeps small test files working): a bound before any allocation
     budget = [MINARI_DECOMPRESSION_RATIO * os.path.getsize(h5_path) + (64 << 20)]
@@ -186,6 +242,7 @@ def _scan_minari_file(h5py, h5_path: Path, meta_path: Path | None, minari_meta: 
             where = f"{h5_path}:{name}"
             if isinstance(f.get(name, getlink=True), h5py.ExternalLink):
                 raise DatasetError(f"{where} links to another file; refused.")
+            _check_link(h5py, f, name, where)
             group = f.get(name)
             if not isinstance(group, h5py.Group):
                 raise DatasetError(f"{where} must be a group, got {type(group).__name__}.")
@@ -224,7 +281,7 @@ def _minari_episode(where: str, o, ag, dg, u, rewards, terminations, keep_reward
 def _read_minari_h5py(h5py, h5_path: Path, names: list[str], keep_reward: bool) -> list[dict]:
     """The fallback reader (no minari package): the checked arrays, read with h5py."""
     episodes = []
-    with h5py.File(h5_path, "r") as f:
+    with _h5_errors(h5_path), h5py.File(h5_path, "r") as f:
         for name in names:
             group = f[name]
             obs = group["observations"]

@@ -1,7 +1,8 @@
 """Importer of OGBench ``.npz`` datasets: :func:`load_ogbench_npz`.
 
-Every ``.npy`` header's declared size and the arrays' shapes are checked
-against the file and the task before anything is read; the arrays are then
+Every member's declared size (an array's ``.npy`` header, a raw member's
+inflated size), the arrays' dtypes and shapes are checked against the file,
+a memory budget and the task before anything is read; the arrays are then
 parsed by ``ogbench.utils.load_dataset`` (imported lazily), in OGBench's state
 layout or, with ``next_observations``, as one transition per row.
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import os
 import warnings
 import zipfile
+import zlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -31,30 +33,64 @@ from torchrl_gofar.envs.registry import GoalTask, get_task
 __all__ = ["load_ogbench_npz"]
 
 _OGBENCH_KEYS = ("observations", "actions", "terminals")
+_KIND_NAMES = {"U": "unicode strings", "S": "byte strings", "O": "Python objects", "V": "records"}
 
 
-def _check_npz_sizes(path: Path) -> dict[str, tuple[int, ...]]:
-    """Refuse an ``.npz`` member whose ``.npy`` header declares more data than it holds.
+def _npy_header(z: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple, np.dtype] | None:
+    """The ``(shape, dtype)`` a member's ``.npy`` header declares, or ``None`` for raw bytes.
+
+    ``np.load`` reads a member as an array whenever it starts with the ``.npy``
+    magic, whatever its name, and as raw bytes otherwise (reading it whole).
+    """
+    with z.open(info) as fp:
+        if fp.read(len(np.lib.format.MAGIC_PREFIX)) != np.lib.format.MAGIC_PREFIX:
+            return None
+    with z.open(info) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+        else:
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+    return shape, dtype
+
+
+def _check_npz_sizes(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Refuse an ``.npz`` member that declares more data than it holds or than the budget.
 
     ``np.load`` allocates the declared array before reading a zip member, so a
-    crafted header is a ``MemoryError``; here each header is read first and its
-    size checked against the member's size and a budget of 100x the file's size
-    (+64 MiB) shared by all members (a decompression bomb is refused too).
-    Returns the declared shape of each ``.npy`` member, by key (name without ``.npy``).
+    crafted header is a ``MemoryError``, and it reads a member without the
+    ``.npy`` magic whole (a deflate bomb); here every member is checked first:
+    an array's header against the member's size, and the size it inflates to
+    (the zip's declared size, which bounds what ``zipfile`` returns) and the
+    header's against a budget of 100x the file's size (+64 MiB) shared by all
+    members. Two members that ``np.load`` reads under one key (``x`` and
+    ``x.npy``) are refused. Returns each array member's declared shape and
+    dtype, by key (the name ``np.load`` gives it).
     """
     budget = 100 * path.stat().st_size + (64 << 20)
-    shapes: dict[str, tuple[int, ...]] = {}
+    headers: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+    names: dict[str, str] = {}
     try:
         with zipfile.ZipFile(path) as z:
             for info in z.infolist():
-                if not info.filename.endswith(".npy"):
+                key = info.filename.removesuffix(".npy")
+                if key in names:
+                    raise DatasetError(
+                        f"{path}: the members {names[key]} and {info.filename} are both read "
+                        f"as {key!r}; refused (a corrupt or crafted file)."
+                    )
+                names[key] = info.filename
+                if info.file_size > budget:
+                    raise DatasetError(
+                        f"{path}: {info.filename} inflates to {info.file_size} bytes, more than "
+                        f"the budget of {budget} bytes for a file of this size (100x + 64 MiB); "
+                        "refused before reading it (a corrupt or crafted file)."
+                    )
+                header = _npy_header(z, info)
+                if header is None:  # raw bytes: np.load would read the member whole
+                    budget -= info.file_size
                     continue
-                with z.open(info) as fp:
-                    version = np.lib.format.read_magic(fp)
-                    if version == (1, 0):
-                        shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
-                    else:
-                        shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+                shape, dtype = header
                 nbytes = int(np.prod(shape, dtype=np.float64) * dtype.itemsize)
                 if nbytes > info.file_size or nbytes > budget:
                     raise DatasetError(
@@ -62,12 +98,20 @@ def _check_npz_sizes(path: Path) -> dict[str, tuple[int, ...]]:
                         f"{dtype}), more than the file holds; refused (a corrupt or crafted file)."
                     )
                 budget -= nbytes
-                shapes[info.filename[: -len(".npy")]] = tuple(int(d) for d in shape)
+                headers[key] = (tuple(int(d) for d in shape), dtype)
     except DatasetError:
         raise
-    except (zipfile.BadZipFile, ValueError, EOFError) as err:
+    except (
+        zipfile.BadZipFile,
+        ValueError,
+        EOFError,
+        OSError,
+        RuntimeError,  # an encrypted member
+        NotImplementedError,  # an unknown compression method
+        zlib.error,
+    ) as err:
         raise DatasetError(f"{path} is not a valid .npz file: {err}") from None
-    return shapes
+    return headers
 
 
 def _npz_keys(path: Path) -> set[str]:
@@ -76,15 +120,26 @@ def _npz_keys(path: Path) -> set[str]:
 
 
 def _check_ogbench_shapes(
-    path: Path, files: set[str], shapes: dict[str, tuple[int, ...]], task: GoalTask
+    path: Path,
+    files: set[str],
+    headers: dict[str, tuple[tuple[int, ...], np.dtype]],
+    task: GoalTask,
 ) -> None:
-    """Keys and shapes, from the ``.npy`` headers (before anything is read)."""
+    """Keys, dtypes and shapes, from the ``.npy`` headers (before anything is read)."""
     missing = [k for k in _OGBENCH_KEYS if k not in files]
     if missing:
         raise DatasetError(f"{path} lacks the keys {missing} (has {sorted(files)}).")
-    obs, act, term = (shapes.get(k) for k in _OGBENCH_KEYS)
-    if obs is None or act is None or term is None:
-        raise DatasetError(f"{path}: observations, actions and terminals must be .npy arrays.")
+    read = [*_OGBENCH_KEYS, *(["next_observations"] if "next_observations" in files else [])]
+    for key in read:
+        if key not in headers:
+            raise DatasetError(f"{path}: {key} must be a .npy array (it is raw bytes).")
+        dtype = headers[key][1]
+        if dtype.kind not in "biuf":  # strings would be parsed as numbers by astype
+            raise DatasetError(
+                f"{path}: {key!r} is an array of {dtype} ({_KIND_NAMES.get(dtype.kind, 'not numbers')}"
+                "); it must hold numbers (bool, int or float)."
+            )
+    obs, act, term = (headers[k][0] for k in _OGBENCH_KEYS)
     # terminals [M] exactly: ogbench.utils.load_dataset masks rows with it
     if len(obs) != 2 or len(act) != 2 or act[0] != obs[0] or term != obs[:1]:
         raise DatasetError(
@@ -96,9 +151,9 @@ def _check_ogbench_shapes(
             f"{path} has observations of {obs[1]} and actions of {act[1]} features; task "
             f"{task.name!r} has obs_dim={task.obs_dim}, action_dim={task.action_dim}."
         )
-    if "next_observations" in files and shapes.get("next_observations") != obs:
+    if "next_observations" in files and headers["next_observations"][0] != obs:
         raise DatasetError(
-            f"{path}: next_observations {list(shapes.get('next_observations') or [])} != "
+            f"{path}: next_observations {list(headers['next_observations'][0])} != "
             f"observations {list(obs)}."
         )
 
@@ -225,9 +280,9 @@ def load_ogbench_npz(
     """
     task = get_task(task)
     path = Path(path)
-    shapes = _check_npz_sizes(path)
+    headers = _check_npz_sizes(path)
     files = _npz_keys(path)
-    _check_ogbench_shapes(path, files, shapes, task)
+    _check_ogbench_shapes(path, files, headers, task)
     goals = _ogbench_goals(task, achieved_goal_fn)
     if "next_observations" in files:
         layout = "transitions (next_observations given)"

@@ -30,14 +30,14 @@ from torchrl_gofar._atomic import atomic_path as atomic_path
 from torchrl_gofar.data._import_common import _CHUNK as _CHUNK
 from torchrl_gofar.data._import_common import _file_sha256 as _file_sha256
 from torchrl_gofar.data._import_common import _naming as _naming
+from torchrl_gofar.data._safe_pickle import _ALLOWED_GLOBALS as _ALLOWED_GLOBALS
+from torchrl_gofar.data._safe_pickle import _numpy_internal as _numpy_internal
+from torchrl_gofar.data._safe_pickle import _scan_pickle as _scan_pickle
 from torchrl_gofar.data.dataset import DatasetError as DatasetError
 from torchrl_gofar.data.dataset import DatasetTaskMismatchError as DatasetTaskMismatchError
 from torchrl_gofar.data.dataset import EpisodicDataset as EpisodicDataset
-from torchrl_gofar.data.import_gofar import _ALLOWED_GLOBALS as _ALLOWED_GLOBALS
 from torchrl_gofar.data.import_gofar import RestrictedUnpickler as RestrictedUnpickler
 from torchrl_gofar.data.import_gofar import _check_pickle_lengths as _check_pickle_lengths
-from torchrl_gofar.data.import_gofar import _latin1_encode as _latin1_encode
-from torchrl_gofar.data.import_gofar import _numpy_internal as _numpy_internal
 from torchrl_gofar.data.import_gofar import _safe_pickle_load as _safe_pickle_load
 from torchrl_gofar.data.import_gofar import load_gofar_pickle as load_gofar_pickle
 from torchrl_gofar.data.import_gofar import save_gofar_pickle as save_gofar_pickle
