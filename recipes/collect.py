@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 from pathlib import Path
 
@@ -41,6 +43,72 @@ def _parse_mixture(items: list[str]) -> list[tuple[str, float]]:
     if abs(sum(f for _, f in parts) - 1.0) > 1e-9:
         raise SystemExit("--mixture fractions must sum to 1")
     return parts
+
+
+def _policy_problem(path: str, err: BaseException) -> str:
+    """Why a ``--policy`` file cannot be used, in our words (never torch.load's text)."""
+    text = str(err)
+    if re.search(r"Unsupported global|GLOBAL|__reduce|not an allowed", text):
+        return (
+            "it holds objects other than tensors and plain data, so it was refused: loading "
+            "it could run code"
+        )
+    if isinstance(err, ValueError) and "is not a readable" in text:
+        return "it is truncated or damaged"
+    if isinstance(err, ValueError):  # the checkpoint reader's own one-line reasons
+        reason = text.splitlines()[0].removeprefix(path).lstrip(": ").rstrip(".")[:200]
+        return f"it {reason}" if reason.startswith("is ") else reason
+    return f"its networks do not match its config ({type(err).__name__})"
+
+
+def _checked_policy(path: str):
+    """A :class:`HERPolicyFactory` for ``path``, once the checkpoint has loaded here: a bad
+    file is one line now instead of a traceback in every collection worker."""
+    from torchrl_gofar.online_her import HERPolicyFactory, load_her_policy
+
+    try:
+        load_her_policy(path)
+    except (
+        ValueError,
+        KeyError,
+        TypeError,
+        RuntimeError,
+        OSError,
+        AttributeError,
+        EOFError,
+        IndexError,
+    ) as err:
+        sys.exit(
+            f"error: --policy {path} is not a usable checkpoint of recipes/train_her_expert.py "
+            f"({_policy_problem(path, err)})."
+        )
+    return HERPolicyFactory(path)
+
+
+def _out_problem(out: Path) -> str | None:
+    """Why ``--out`` cannot be written, said of the path given (before anything is collected)."""
+    ancestor = out.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"cannot write --out {out}: {ancestor} is not a directory"
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        return f"cannot write --out {out}: {ancestor} is not writable"
+    return None
+
+
+def _in_work_dirs(out: Path, filename: object) -> bool:
+    """Whether ``filename`` lies in the work directories kept beside ``--out`` while collecting
+    (``OUT.shards``, and ``.OUT.<part>`` for a mixture's parts)."""
+    name = (
+        Path(os.fspath(filename)).absolute() if isinstance(filename, (str, os.PathLike)) else None
+    )
+    out = out.absolute()
+    return name is not None and any(
+        part.name.startswith((f"{out.name}.shards", f".{out.name}."))
+        for part in (name, *name.parents)
+        if part.parent == out.parent
+    )
 
 
 def main(argv: list[str] | None = None) -> EpisodicDataset:
@@ -113,33 +181,38 @@ def main(argv: list[str] | None = None) -> EpisodicDataset:
     if policy not in ("random", expert):
         if not Path(policy).is_file():
             sys.exit(f"--policy must be random, expert or an existing checkpoint, got {policy!r}")
-        from torchrl_gofar.online_her import HERPolicyFactory
-
-        policy = HERPolicyFactory(policy)
+        policy = _checked_policy(policy)
     episodes = args.episodes or -(-args.transitions // task.max_steps)
     if args.out.exists() and not args.overwrite:
         sys.exit(f"{args.out} exists: pass --overwrite to replace it")
+    if (problem := _out_problem(args.out)) is not None:
+        sys.exit(f"error: {problem}")
     mixture = dict(_parse_mixture(args.mixture)) if args.mixture else {"random": 1.0}
     if not args.mixture and policy != "random":
         mixture = {"policy": 1.0}
     # same seeds and mixing as the training recipe's self-collected datasets
-    collect_composition(
-        task.name,
-        mixture,
-        num_episodes=episodes,
-        path=args.out,
-        seed=args.seed,
-        num_workers=args.workers,
-        shard_episodes=args.shard_episodes,
-        overwrite=args.overwrite,
-        backend=args.backend,
-        policies={
-            "policy": policy,
-            # a checkpoint or a noisy script for the mixture's expert part (else its name)
-            **({"expert": policy} if not isinstance(policy, str) else {}),
-            **({"expert": expert} if isinstance(policy, str) and args.expert_noise else {}),
-        },
-    )
+    try:
+        collect_composition(
+            task.name,
+            mixture,
+            num_episodes=episodes,
+            path=args.out,
+            seed=args.seed,
+            num_workers=args.workers,
+            shard_episodes=args.shard_episodes,
+            overwrite=args.overwrite,
+            backend=args.backend,
+            policies={
+                "policy": policy,
+                # a checkpoint or a noisy script for the mixture's expert part (else its name)
+                **({"expert": policy} if not isinstance(policy, str) else {}),
+                **({"expert": expert} if isinstance(policy, str) and args.expert_noise else {}),
+            },
+        )
+    except OSError as err:  # said of --out, not of the work directories beside it
+        if err.strerror is None or not _in_work_dirs(args.out, err.filename):
+            raise
+        raise OSError(err.errno, f"cannot write --out {args.out}: {err.strerror}") from None
     ds = EpisodicDataset.load(args.out, task=task.name)
     print(
         json.dumps({"path": str(args.out), "checksum": ds.checksum, **ds.episode_stats()}, indent=2)

@@ -59,12 +59,12 @@ def parse_datasets(items: list[str]) -> dict[str, str]:
 
 
 def stack_size(args) -> int:
-    """Seeds per process: ``--stack``, or for ``auto`` all seeds on a GPU or in bf16, else 1.
+    """Seeds per process: ``--stack``, or for ``auto`` all seeds on a GPU, else 1.
 
-    Stacked members equal separate runs (tests/test_stacked.py). On a CPU in
-    float32 they bring no speed (docs/performance.md: the update is
-    compute-bound and batched matmuls are no faster), so separate processes keep
-    the parallelism there; in bf16 4 stacked seeds ran 1.16x faster per member.
+    Stacked members equal separate runs (tests/test_stacked.py); they train in
+    lockstep in one process, which saves processes and dataset copies but no
+    compute (docs/performance.md#stacked-seeds). On a CPU separate processes keep
+    the parallelism; on a GPU one process per group shares one CUDA context.
     """
     if args.stack != "auto":
         return max(1, int(args.stack))
@@ -73,8 +73,7 @@ def stack_size(args) -> int:
         values = [o.split("=", 1)[1] for o in args.overrides if o.split("=", 1)[0] == key]
         return values[-1] if values else ""
 
-    stack = last("device").startswith("cuda") or last("precision") == "bf16"
-    return len(args.seeds) if stack else 1
+    return len(args.seeds) if last("device").startswith("cuda") else 1
 
 
 def plan(args, datasets: dict[str, str]) -> list[tuple[list[Path], list[str]]]:
@@ -170,7 +169,14 @@ def finished_in_summaries(run_dir: Path, overrides: list[str], root: str, summar
 
 
 def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
+    from torchrl_gofar.training.run_dir import run_dir_owner
+
     run_dir = dirs[0]
+    owners = [(d, run_dir_owner(d)) for d in dirs]
+    busy = [f"{d} is being trained by {owner}" for d, owner in owners if owner]
+    if busy:  # another sweep (or train.py) trains it: write nothing into the live run
+        print("; ".join(busy), file=sys.stderr)
+        return run_dir, 1, 0.0
     run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(run_dir / "stdout.log", "a") as log:
@@ -306,8 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--stack",
         default="auto",
-        help="seeds per process, trained stacked (train.py seeds=[...]); auto: all on a GPU "
-        "or with precision=bf16, else 1",
+        help="seeds per process, trained in lockstep (train.py seeds=[...]); auto: all on a "
+        "GPU, else 1",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     parser.add_argument(

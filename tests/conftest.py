@@ -1,7 +1,42 @@
 """Test-suite settings shared by every test file."""
 
+from __future__ import annotations
+
 import pytest
 import torch
+
+#: the slowest tests, marked ``slow``: the default ``pytest -q`` deselects them
+#: (pyproject.toml: ``-m 'not slow'``), ``pytest -q -m slow`` runs them, ``.ci/run`` runs
+#: both. Each with its duration on the shared 2-core machine at load 3-4 (2026-12-25,
+#: ``--durations``): multi-process recipe runs and sweeps (every train.py process imports
+#: torch, TorchRL and the simulators first), multi-process collection, torch.compile,
+#: long trainings, Ray. A whole file by its path, one test (every parameter) by its id.
+#: ``tests/test_run_safety.py`` checks that every entry exists.
+SLOW = {
+    "tests/test_ray.py": "Ray clusters and Tune experiments (one waits up to 400 s)",
+    "tests/test_recipes.py::test_sweep_runs_in_parallel_and_skips_finished_runs": "128 s",
+    "tests/test_recipes.py::test_sweep_stacks_seeds_in_one_process": "92 s",
+    "tests/test_recipes.py::test_train_cli_end_to_end_and_resume": "40 s",
+    "tests/test_loss_conformance.py::test_compiles_without_graph_breaks": "129 s, 11 methods",
+    "tests/test_training.py::test_compiled_losses_train": "34 s",
+    "tests/test_collect.py::test_same_dataset_whatever_the_number_of_workers": "32 s",
+    "tests/test_collect.py::test_collection_workers_die_with_a_killed_parent": "29 s",
+    "tests/test_online_her.py::test_fetch_reach_end_to_end": "26 s",
+    "tests/test_report.py::test_cli_end_to_end": "20 s",
+    "tests/test_run_safety.py::test_a_refused_start_or_resume_changes_no_byte_of_a_live_run": (
+        "31 s"
+    ),
+    "tests/test_run_safety.py::test_the_recipe_refuses_a_non_divergence_and_finds_the_users_package": (
+        "17 s"
+    ),
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        test_id = item.nodeid.split("[")[0]
+        if test_id in SLOW or test_id.split("::")[0] in SLOW:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(autouse=True)

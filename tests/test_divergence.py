@@ -57,7 +57,7 @@ def test_a_diverged_run_records_it_and_is_not_replayed(cache, tmp_path):
     copy = pickle.loads(pickle.dumps(caught.value))  # it crosses processes (Ray, sweeps)
     assert str(copy) == str(caught.value) and copy.record.keys() == record.keys()
     assert record["target_updates"] == 20 and 0 < record["update"] <= 20
-    assert record["reason"].startswith(("non-finite loss", "parameter"))
+    assert record["reason"].startswith(("non-finite", "parameter", "loss"))
     assert not (run / "final.json").exists() and not (run / CHECKPOINT).exists()
     # resuming reports the divergence (the same batches would diverge again): no training
     before = {p.name: p.stat().st_mtime_ns for p in run.iterdir() if p.is_file()}
@@ -103,16 +103,17 @@ def _poison_member(monkeypatch, member: int, at_update: int) -> None:
             if self.cfg["seed"] != member:
                 return
             step, algorithm = self.stepper, self.algorithm
+            update = step.update
 
-            def poisoned(k: int):
+            def poisoned(batch, k: int):
                 if k == at_update:
                     with torch.no_grad():
                         for p in algorithm.parameters():
                             if p.is_floating_point():
                                 p.fill_(float("nan"))
-                return step(k)
+                return update(batch, k)
 
-            self.stepper = poisoned
+            step.update = poisoned
 
     monkeypatch.setattr(stacked_module, "Trainer", PoisonedTrainer)
 

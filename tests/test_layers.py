@@ -16,6 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_gofar"
 RANKS = {
     "_atomic": 0,
     "_machine": 0,  # the CPU and kernel levels, recorded by data and training
+    "_plugins": 0,  # import-path plugins (a divergence by package.module:Name)
     "goal_sources": 0,
     "divergences": 0,
     "divergence_checks": 0,

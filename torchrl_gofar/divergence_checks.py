@@ -10,7 +10,8 @@ values, ratios and gradients for any finite residual in float32 and float64.
 
 It also measures what decides whether a divergence can train a policy: the
 fraction of residuals ``y`` on a standard grid whose policy weight
-``f*'(y)`` is exactly 0. A conjugate that is flat below some ``y`` (the exact
+``f*'(y)`` is zero (at most ``zero_tol = 1e-6``: a flat part that leaves rounding
+residue such as ``6e-8`` counts). A conjugate that is flat below some ``y`` (the exact
 chi^2 is flat for ``y < -1``) gives those transitions no weight in the policy
 regression, and a divergence flat over most of the residuals the value network
 produces starves the policy: a user's alpha-divergence reached a 0.986
@@ -43,7 +44,8 @@ class DivergenceCheck:
         name: the divergence's repr.
         failures: one line per failed check (empty: all passed).
         zero_weight_fraction: fraction of the residual grid ``[-4, 3]`` (or up
-            to the conjugate's domain) where ``f*'(y) = 0``.
+            to the conjugate's domain) where ``f*'(y)`` is zero (at most
+            ``zero_tol``, default ``1e-6``).
         flat_below: the largest grid residual with zero weight (``None`` if none).
     """
 
@@ -137,21 +139,57 @@ def _check_shape(div: FDivergence, out: list[str]) -> None:
         out.append("f*' (the policy weight) is not non-decreasing")
 
 
+def _first_bad(name: str, values: torch.Tensor, at: torch.Tensor, var: str, dtype) -> str | None:
+    """``"f*(y) is inf at y = 1e+30 (float32)"`` for the first non-finite (or negative) value."""
+    bad = ~torch.isfinite(values)
+    what = "non-finite"
+    if not bool(bad.any()) and name in ("f*'(y)", "density_ratio(y)"):
+        bad, what = values < 0, "negative"
+    if not bool(bad.any()):
+        return None
+    i = int(bad.nonzero()[0])
+    value = float(values[i])
+    kind = f"negative ({value:.4g})" if what == "negative" else str(value)
+    return f"{name} is {kind} at {var} = {float(at[i]):.4g} ({str(dtype).removeprefix('torch.')})"
+
+
 def _check_finite(div: FDivergence, out: list[str]) -> None:
+    """Every term finite (and the ratios >= 0) for finite input; a failure names the term
+    and the input: ``the gradient of f*(y) is nan at y = 1e+30 (float32)``."""
     for dtype in (torch.float32, torch.float64):
         big = torch.finfo(dtype).max
         values = [-big, -1e30, -1e6, -10.0, -1.0, 0.0, 0.3, 0.69, 0.999, 1.0, 2.0, 1e6, 1e30, big]
         y = torch.tensor(values, dtype=dtype, requires_grad=True)
+        x = torch.tensor([0.0, 1e-30, 0.5, 1.0, 2.0, 1e6], dtype=dtype)  # density ratios
         fs, ratio = div.f_star(y), div.f_star_prime(y)
         (grad,) = torch.autograd.grad(fs.sum(), y)
-        finite = bool(torch.isfinite(fs).all() and torch.isfinite(ratio).all())
-        finite = finite and not bool(torch.isnan(grad).any())
-        finite = finite and bool(torch.isfinite(div.dual_term(y.detach())).all())
-        if not finite or not bool((ratio >= 0).all()):
-            out.append(f"non-finite or negative values for finite residuals in {dtype}")
+        y = y.detach()
+        terms = [
+            ("f(x)", div.f(x), x, "x"),
+            ("f*(y)", fs.detach(), y, "y"),
+            ("f*'(y)", ratio.detach(), y, "y"),
+            ("the gradient of f*(y)", grad, y, "y"),
+            ("density_ratio(y)", div.density_ratio(y).detach(), y, "y"),
+        ]
+        found = [_first_bad(n, v, a, var, dtype) for n, v, a, var in terms]
+        dual = div.dual_term(y)
+        if not bool(torch.isfinite(dual).all()):
+            found.append(f"dual_term(y) is {float(dual)} over the residuals {values} ({dtype})")
+        out.extend(f for f in found if f is not None)
 
 
-def check_divergence(div: FDivergence | str, *, n: int = 201, raise_on_failure: bool = True):
+#: policy weights at most this are counted as zero: a conjugate whose flat part leaves
+#: rounding residue (6e-8) is as flat as one that gives exact zeros
+ZERO_WEIGHT_TOL = 1e-6
+
+
+def check_divergence(
+    div: FDivergence | str,
+    *,
+    n: int = 201,
+    raise_on_failure: bool = True,
+    zero_tol: float = ZERO_WEIGHT_TOL,
+) -> DivergenceCheck:
     """Run the built-ins' checks on ``div`` (an instance or a registered name).
 
     Args:
@@ -159,6 +197,9 @@ def check_divergence(div: FDivergence | str, *, n: int = 201, raise_on_failure: 
         n: grid size for the conjugate and Fenchel-Young checks.
         raise_on_failure: raise :class:`DivergenceCheckError` listing every
             failed check (default); ``False`` returns the report instead.
+        zero_tol: a policy weight ``f*'(y) <= zero_tol`` counts as zero in
+            ``zero_weight_fraction`` / ``flat_below`` (default ``1e-6``: rounding
+            residue on a flat part still is a flat part).
 
     Returns:
         :class:`DivergenceCheck`, with the zero-weight fraction (a value near 1
@@ -188,7 +229,7 @@ def check_divergence(div: FDivergence | str, *, n: int = 201, raise_on_failure: 
         except (ValueError, RuntimeError) as err:  # e.g. f*' < 0 fed back into f
             failures.append(f"{what} check raised {type(err).__name__}: {err}")
     y = _grid(div, n)
-    zero = div.f_star_prime(y) == 0
+    zero = div.f_star_prime(y).abs() <= zero_tol
     report = DivergenceCheck(
         name=repr(div),
         failures=failures,

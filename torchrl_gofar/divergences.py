@@ -19,7 +19,10 @@ add what every divergence needs:
   point ``y_edge`` where the density ratio reaches ``max_ratio``: the
   continuation is convex, C^1, and its gradient (``max_ratio``) pushes the
   dual residual back into the domain. Values that overflow the dtype saturate
-  at its largest finite value;
+  at its largest finite value, and so do gradients: where a subclass's
+  ``_f_star`` overflows (``y ** 3`` at ``1e30``), it is evaluated at a harmless
+  point instead and the gradient is the saturated ``f*'``, never the NaN of a
+  clamp after an overflow, so a subclass need not clamp its own input;
 * ``dual_term`` is the expectation the GoFAR value loss minimises and
   ``density_ratio`` the policy weight; KL overrides both with the normalised
   (log-mean-exp / softmax) form of eq. 47-48.
@@ -44,6 +47,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from torchrl_gofar._plugins import is_import_path, resolve_plugin
+
 __all__ = [
     "FDivergence",
     "Chi2",
@@ -57,6 +62,8 @@ __all__ = [
     "get_divergence",
     "available_divergences",
     "check_divergence",
+    "is_import_path",
+    "resolve_import_path",
     "DivergenceCheck",
     "DivergenceCheckError",
 ]
@@ -68,6 +75,58 @@ def _saturate(x: Tensor) -> Tensor:
         return x
     big = torch.finfo(x.dtype).max
     return x.clamp(min=-big, max=big)
+
+
+class _SaturateGrad(torch.autograd.Function):
+    """The identity whose backward maps +-inf gradients to the dtype's largest finite values.
+
+    The ``setup_context`` form with a generated vmap rule: ``StackedLoss`` maps the
+    losses (and so every divergence) over stacked parameters with ``torch.vmap``.
+    """
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        pass
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        return _saturate(grad)
+
+
+def _saturated_call(fn: Callable[[Tensor], Tensor], y: Tensor, safe: float, slope=None) -> Tensor:
+    """``fn(y)`` with its values and its gradient saturated, without a host sync.
+
+    Where ``fn`` overflows for a finite ``y`` (a user's ``y ** 3`` at ``1e30``), the
+    value is the dtype's largest finite number of the overflow's sign and ``fn`` is
+    evaluated at the harmless point ``safe`` instead, so its backward never
+    multiplies a zero by an infinity (the NaN gradient of a clamp after an
+    overflow); the gradient there is ``slope(y)`` (``f*'``, saturated) or zero.
+    Elsewhere the value is ``fn(y)`` exactly, with its gradient saturated at the
+    input: ``+-inf`` becomes the largest finite number, NaN stays visible.
+    """
+    if not y.is_floating_point():
+        return fn(y)
+    big = torch.finfo(y.dtype).max
+    with torch.no_grad():
+        probe = fn(y)
+        over = torch.isfinite(y) & ~torch.isfinite(probe)
+        sign = torch.where(probe.isnan(), torch.sign(y), torch.sign(probe))
+    y_in = _SaturateGrad.apply(torch.where(over, torch.full_like(y, safe), y))
+    out = _saturate(fn(y_in))
+    if slope is None:
+        at_overflow = torch.zeros_like(y)
+    else:
+        with torch.no_grad():
+            s = _saturate(slope(torch.where(over, y, torch.full_like(y, safe))))
+            s = torch.nan_to_num(s, nan=0.0)
+        at_overflow = (y - y.detach()) * s  # zero, with the gradient s
+    return torch.where(over, sign * big + at_overflow, out)
 
 
 def _normalised_log_weights(y: Tensor, weight: Tensor | None) -> Tensor:
@@ -152,17 +211,20 @@ class FDivergence(abc.ABC):
         This is the per-sample dual term of the GoFAR value loss.
         """
         if math.isinf(self.y_edge):
-            return _saturate(self._f_star(y))
+            return _saturated_call(self._f_star, y, 0.0, slope=self._f_star_prime)
         inside, y_in = self._split_at_edge(y)
         linear = self._f_star_edge + self.max_ratio * (y - self.y_edge)
-        return _saturate(torch.where(inside, self._f_star(y_in), linear))
+        safe = self.y_edge - 1.0
+        value = _saturated_call(self._f_star, y_in, safe, slope=self._f_star_prime)
+        return _saturate(torch.where(inside, value, linear))
 
     def f_star_prime(self, y: Tensor) -> Tensor:
         """``f*'(y)``: the optimal density ratio ``d*/d^O``, never negative."""
         if math.isinf(self.y_edge):
-            return _saturate(self._f_star_prime(y))
+            return _saturated_call(self._f_star_prime, y, 0.0)
         inside, y_in = self._split_at_edge(y)
-        return _saturate(torch.where(inside, self._f_star_prime(y_in), self.max_ratio))
+        value = _saturated_call(self._f_star_prime, y_in, self.y_edge - 1.0)
+        return _saturate(torch.where(inside, value, self.max_ratio))
 
     def _split_at_edge(self, y: Tensor) -> tuple[Tensor, Tensor]:
         # Elements past the edge are evaluated at a harmless interior point so
@@ -238,24 +300,36 @@ def register_divergence(
     return _register if factory is None else _register(factory)
 
 
+def resolve_import_path(path: str) -> type[FDivergence] | FDivergence | functools.partial:
+    """The object ``package.module:Name`` names, checked to be a divergence; nothing is called.
+
+    It must be an :class:`FDivergence` subclass, an instance of one, or a
+    ``functools.partial`` of a subclass; anything else (``tempfile:mkdtemp``,
+    ``os:abort``, another class) is a ``ValueError`` before it could run. The
+    module is found from the working directory too (:mod:`torchrl_gofar._plugins`).
+    """
+    return resolve_plugin(path, FDivergence, "f-divergence")
+
+
 def _import_divergence(path: str) -> None:
-    """Register ``package.module:Name`` (a divergence class or factory in the user's own code).
+    """Register ``package.module:Name`` (a divergence class or instance in the user's own code).
 
     This is how a divergence defined outside the library reaches the recipe:
     ``python recipes/train.py algorithm.divergence=mypkg.mydiv:Alpha3``.
     """
-    import importlib
+    obj = resolve_import_path(path)
+    if isinstance(obj, FDivergence):
+        instance = obj
 
-    module_name, _, attr = path.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise ValueError(f"f-divergence {path!r}: cannot import {module_name!r} ({err}).") from None
-    obj = getattr(module, attr, None)
-    is_factory = isinstance(obj, type) and issubclass(obj, FDivergence)
-    if not (is_factory or (callable(obj) and not isinstance(obj, type))):
-        raise ValueError(f"f-divergence {path!r}: {module_name} has no FDivergence named {attr!r}.")
-    register_divergence(path, obj, overwrite=True)
+        def factory(**kwargs) -> FDivergence:
+            if kwargs:
+                raise ValueError(f"{path} is an FDivergence instance: it takes no arguments.")
+            return instance
+
+        obj = factory
+    elif isinstance(obj, type) and "name" not in vars(obj):
+        obj.name = path
+    _REGISTRY[path.strip()] = obj  # verbatim: Python names are case-sensitive
 
 
 def available_divergences() -> list[str]:
@@ -275,7 +349,7 @@ def get_divergence(name: str | FDivergence, **kwargs) -> FDivergence:
         return name
     if not isinstance(name, str):
         raise TypeError(f"Expected a divergence name or FDivergence, got {type(name).__name__}.")
-    key = _canonical(name)
+    key = name.strip() if ":" in name else _canonical(name)
     if key not in _REGISTRY and ":" in name:
         _import_divergence(name)
     if key not in _REGISTRY:

@@ -5,6 +5,9 @@ defaults:
   - algorithm: gofar
   - task: FetchReach
   - _self_
+  # Hydra's job log to the console only: recipes/train.py opens run_dir/train.log itself,
+  # once it holds the run directory's lock (Hydra would write it before any lock)
+  - override hydra/job_logging: stdout
 
 seed: 0
 # several seeds in one process (stacked networks, one run directory per seed:
@@ -20,12 +23,12 @@ device: cpu
 # (docs/performance.md); run several processes (recipes/sweep.py) for parallelism.
 # null: torch's default (all cores)
 num_threads: 1
-# auto: the plain-tensor fast update where the method has one (the GoFAR family),
-# the TensorDict losses elsewhere; true: require it; false: always the TensorDict losses.
-# Both compute the same update (tests/test_fast_path.py); docs/performance.md
-fast_path: auto
+# a run stops (RunDiverged) when a loss, a parameter or an Adam moment is non-finite or
+# beyond +-divergence_bound (losses watched at every update on the device, read at each
+# log window, evaluation and checkpoint; null: non-finite only). docs/reliability.md
+divergence_bound: 1.0e+6
 precision: fp32            # fp32 | bf16 (autocast for the network calls; weights stay fp32)
-compile: false             # torch.compile the update (20-30 s to compile; docs/performance.md)
+compile: false             # torch.compile each loss's forward + backward (docs/performance.md)
 lr_schedule: constant      # constant | cosine | linear: every learning rate decays to 0 at `updates`
 
 dataset:
@@ -59,9 +62,12 @@ progress: true
 # algorithm's, with the settings that set it apart where two runs of it would clash
 label: null
 
+# Hydra writes nothing into run_dir: recipes/train.py takes the run directory's lock
+# first, then writes Hydra's .hydra/ copy of the config and train.log there itself
 hydra:
+  output_subdir: null
   run:
-    dir: ${run_dir}
+    dir: .
   sweep:
     dir: runs/multirun
     subdir: ${task.name}/${algorithm.name}/seed${seed}

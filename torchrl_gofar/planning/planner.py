@@ -240,6 +240,7 @@ def train_planner(
     from torchrl_gofar.data.goal_space import goal_space_view
     from torchrl_gofar.networks import normalizers_from_dataset
     from torchrl_gofar.training.algorithms import build_algorithm
+    from torchrl_gofar.training.update_step import UpdateStep
 
     if updates < 1 or batch_size < 1:
         raise ValueError(f"updates and batch_size must be positive, got {updates}, {batch_size}.")
@@ -255,7 +256,10 @@ def train_planner(
     norms = normalizers_from_dataset(view.dataset)
     algo = build_algorithm(algorithm, task, norms, resolved).to(device)
     relabel = HindsightRelabel.from_dataset(view.dataset, device=device, **algo.relabel)
-    buffer = view.dataset.to_replay_buffer(batch_size, transforms=[relabel], device=device)
+    buffer = view.dataset.to_replay_buffer(
+        batch_size, transforms=[relabel], device=device, packed=True
+    )
+    train_step = UpdateStep.from_algorithm(algo, buffer)  # the recipe's step
     n_sub = num_subgoals or max(1, task.max_steps // k)
     probe = _probe_pairs(view, 1024, torch.Generator().manual_seed(seed + 1))
     config = {
@@ -297,7 +301,7 @@ def train_planner(
     bar = tqdm(total=updates, desc="train planner", unit="upd", disable=not progress)
     try:
         for step in range(updates):
-            stats = algo.update(buffer.sample(), step)
+            stats = train_step(step)
             for key in ("loss_actor", "loss_value"):
                 if key in stats:  # detached; summed on the device, read at the record
                     sums[key] = sums.get(key, 0.0) + stats[key]

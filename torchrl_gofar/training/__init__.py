@@ -1,35 +1,71 @@
 """Training recipes as a library: algorithms behind one interface, the offline loop, reports.
 
 ``recipes/train.py`` (Hydra) is a thin front end over :func:`train`; see
-``docs/recipes.md``.
+``docs/recipes.md``. The names below are imported on first use, so that
+``torchrl_gofar.training.schema`` and ``torchrl_gofar.training.defaults`` (what
+the recipe checks a config with before anything heavy loads) import without torch.
 """
 
-from torchrl_gofar.training.algorithms import (
-    ALGORITHMS,
-    AlgorithmSpec,
-    OfflineAlgorithm,
-    available_algorithms,
-    build_algorithm,
-    display_name,
-    relabel_options,
-    resolve_params,
-)
-from torchrl_gofar.training.config import (
-    DATASET_COMPOSITIONS,
-    DEFAULT_CONFIG,
-    ConfigError,
-    resolve_config,
-)
-from torchrl_gofar.training.datasets import collect_composition, prepare_dataset
-from torchrl_gofar.training.stacked import train_stacked
-from torchrl_gofar.training.trainer import (
-    EVAL_COLUMNS,
-    RunDiverged,
-    RunError,
-    Trainer,
-    load_trained,
-    train,
-)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torchrl_gofar.training.algorithms import (
+        ALGORITHMS,
+        AlgorithmSpec,
+        OfflineAlgorithm,
+        available_algorithms,
+        build_algorithm,
+        display_name,
+        relabel_options,
+        resolve_params,
+    )
+    from torchrl_gofar.training.config import (
+        DATASET_COMPOSITIONS,
+        DEFAULT_CONFIG,
+        ConfigError,
+        resolve_config,
+    )
+    from torchrl_gofar.training.datasets import collect_composition, prepare_dataset
+    from torchrl_gofar.training.stacked import train_stacked
+    from torchrl_gofar.training.trainer import (
+        EVAL_COLUMNS,
+        RunDiverged,
+        RunError,
+        Trainer,
+        load_trained,
+        train,
+    )
+    from torchrl_gofar.training.update_step import UpdateStep
+
+#: each public name and the submodule that defines it
+_WHERE = {
+    **dict.fromkeys(
+        (
+            "ALGORITHMS",
+            "AlgorithmSpec",
+            "OfflineAlgorithm",
+            "available_algorithms",
+            "build_algorithm",
+            "display_name",
+            "relabel_options",
+            "resolve_params",
+        ),
+        "algorithms",
+    ),
+    **dict.fromkeys(
+        ("DATASET_COMPOSITIONS", "DEFAULT_CONFIG", "ConfigError", "resolve_config"), "config"
+    ),
+    **dict.fromkeys(("collect_composition", "prepare_dataset"), "datasets"),
+    "train_stacked": "stacked",
+    "UpdateStep": "update_step",
+    **dict.fromkeys(
+        ("EVAL_COLUMNS", "RunDiverged", "RunError", "Trainer", "load_trained", "train"),
+        "trainer",
+    ),
+}
 
 __all__ = [
     "ALGORITHMS",
@@ -42,6 +78,7 @@ __all__ = [
     "RunDiverged",
     "RunError",
     "Trainer",
+    "UpdateStep",
     "available_algorithms",
     "build_algorithm",
     "collect_composition",
@@ -54,3 +91,13 @@ __all__ = [
     "train",
     "train_stacked",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

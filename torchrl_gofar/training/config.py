@@ -12,21 +12,19 @@ names the key.
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
 import torch
 
+from torchrl_gofar.divergences import get_divergence
 from torchrl_gofar.envs.registry import available_tasks, get_task
 from torchrl_gofar.training.algorithms import available_algorithms, resolve_params
 from torchrl_gofar.training.defaults import recipe_defaults, task_settings
-from torchrl_gofar.training.schema import CONFIG_RULES, check
+from torchrl_gofar.training.schema import CONFIG_RULES, ConfigError, check
 
 __all__ = ["ConfigError", "DEFAULT_CONFIG", "DATASET_COMPOSITIONS", "resolve_config"]
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of range."""
 
 
 #: dataset compositions the recipe can collect itself (G.3): random actions,
@@ -35,11 +33,18 @@ class ConfigError(ValueError):
 DATASET_COMPOSITIONS = {"random": {"random": 1.0}, "mixture": {"expert": 0.1, "random": 0.9}}
 
 
+#: the message for a config that still sets the removed ``fast_path`` key
+_FAST_PATH_GONE = (
+    "fast_path={} is ignored: the plain-tensor fast path is gone; every method trains with "
+    "one step, torchrl_gofar.training.UpdateStep over the TorchRL losses (the same numbers: "
+    "tests/test_golden_traces.py), so there is nothing to choose (drop the key)."
+)
+
 #: the recipe's defaults: ``torchrl_gofar/configs/config.yaml``, the file Hydra composes
 DEFAULT_CONFIG: dict[str, Any] = recipe_defaults()
 
-#: keys a resumed run may change (they do not change what is trained; the fast
-#: path and the TensorDict path compute the same update to float rounding)
+#: keys a resumed run may change (they do not change what is trained; ``fast_path``
+#: is gone but stays listed, so that a run directory written before may resume)
 RESUMABLE_CHANGES = (
     "updates",
     "resume",
@@ -92,7 +97,10 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         ...
         torchrl_gofar.training.config.ConfigError: updates must be an integer >= 1, got 0.
     """
-    cfg = _merge(DEFAULT_CONFIG, dict(config or {}))
+    config = dict(config or {})
+    if "fast_path" in config:
+        warnings.warn(_FAST_PATH_GONE.format(config.pop("fast_path")), stacklevel=2)
+    cfg = _merge(DEFAULT_CONFIG, config)
     algo = dict(cfg["algorithm"])
     task_cfg = dict(cfg["task"])
     name = algo.get("name")
@@ -108,6 +116,7 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
         cfg["algorithm"] = resolve_params(name, task_name, algo)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    _check_divergence(name, cfg["algorithm"].get("divergence"))
 
     check(cfg, CONFIG_RULES, error=ConfigError)  # types and ranges: training/schema.py
     if cfg["seeds"] is not None:
@@ -136,6 +145,17 @@ def resolve_config(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     if cfg["run_dir"] is None:
         cfg["run_dir"] = f"runs/{task_name}/{name}/seed{cfg['seed']}"
     return cfg
+
+
+def _check_divergence(algorithm: str, value: str | None) -> None:
+    """A registered name, or an import path to an FDivergence (imported, never called
+    unless it is one): ``ConfigError`` naming ``<algorithm>.divergence`` otherwise."""
+    if value is None:
+        return
+    try:
+        get_divergence(value)
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"{algorithm}.divergence: {err}") from None
 
 
 def config_differences(a: Mapping, b: Mapping, path: str = "") -> list[str]:

@@ -7,19 +7,52 @@ a small callable that returns an error text or ``None``; :func:`check` runs a
 table over a config and raises with the key's dotted name, so each key's
 constraint is written once, next to its neighbours, instead of a chain of
 hand-written ``if`` s.
+
+This module imports neither torch nor the simulators: ``recipes/train.py`` runs
+:func:`check_recipe_config` on the composed Hydra config first, so a bad value
+is refused in a second or two instead of after every heavy import (the full
+check, :func:`~torchrl_gofar.training.resolve_config`, still runs afterwards:
+task defaults, the device, whether a divergence name is registered).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from torchrl_gofar.objectives.variants import GOFAR_VARIANTS
-from torchrl_gofar.training.fast import PRECISIONS
+from torchrl_gofar.training.defaults import CONFIG_DIR, algorithm_defaults
 
-__all__ = ["ALGORITHM_RULES", "CONFIG_RULES", "check", "rule_for"]
+__all__ = [
+    "ALGORITHM_RULES",
+    "CONFIG_RULES",
+    "ConfigError",
+    "GOFAR_VARIANT_NAMES",
+    "PRECISIONS",
+    "check",
+    "check_recipe_config",
+    "rule_for",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+# defined here, below torch, for check_recipe_config; public (and pickled) under the name
+# users import it by, torchrl_gofar.training.config.ConfigError
+ConfigError.__module__ = "torchrl_gofar.training.config"
+
+
+#: ``precision``'s values (the update step's autocast modes; torch-free here so that the
+#: config check needs no torch; ``tests/test_run_safety.py`` keeps the copies equal)
+PRECISIONS = ("fp32", "bf16")
+#: the GoFAR variants (``torchrl_gofar.objectives.variants.GOFAR_VARIANTS`` defines them;
+#: ``tests/test_run_safety.py`` keeps the names equal)
+GOFAR_VARIANT_NAMES = ("gofar", "gofar_her", "gofar_binary", "gofar_kl")
 
 
 def _number(value: Any) -> bool:
@@ -99,13 +132,18 @@ def _max_weight(value: Any) -> str | None:
     return "must be a positive number or null"
 
 
-def _divergence(value: Any) -> str | None:
-    if value is None:
-        return None
-    from torchrl_gofar.divergences import get_divergence
+#: a registered name (``chi2``, ``squared-hellinger``) or ``package.module:Name``
+_DIVERGENCE = re.compile(
+    r"^([A-Za-z0-9][\w -]*|[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*)$"
+)
 
-    get_divergence(value)  # an unknown name or import path raises its own clear error
-    return None
+
+def _divergence(value: Any) -> str | None:
+    # the spelling only; whether the name is registered (or the path names an FDivergence)
+    # is resolve_config's check, which needs torch
+    if value is None or (isinstance(value, str) and _DIVERGENCE.match(value.strip())):
+        return None
+    return "must be a registered f-divergence name or an import path 'package.module:ClassName'"
 
 
 def _seeds(value: Any) -> str | None:
@@ -154,7 +192,7 @@ ALGORITHM_RULES: dict[str, Callable[[Any], str | None]] = {
     "goal_statistics": Choice(("all", "desired")),
     "discriminator_schedule": Choice(("interleaved", "cycle")),
     "advantage": Choice(("policy", "data")),
-    "variant": Choice(tuple(GOFAR_VARIANTS)),
+    "variant": Choice(GOFAR_VARIANT_NAMES),
 }
 
 #: the recipe's keys other than the algorithm section (dotted names)
@@ -176,9 +214,9 @@ CONFIG_RULES: dict[str, Callable[[Any], str | None]] = {
     "dataset.seed": Integer(0),
     "dataset.workers": Integer(0, nullable=True),
     "dataset.verify": _flag,
-    # "auto": the plain-tensor fast path where the method has one; true requires it
-    "fast_path": Choice(("auto", True, False)),
     "precision": Choice(PRECISIONS),
+    # a loss, parameter or optimiser moment beyond it stops the run (null: non-finite only)
+    "divergence_bound": Number(0.0, open_lo=True, nullable=True),
     # every learning rate of the method, over the run's ``updates``
     "lr_schedule": Choice(("constant", "cosine", "linear")),
     "resume": _flag,
@@ -224,3 +262,66 @@ def check(
         problem = rule_for(rules, key)(value)
         if problem:
             raise error(f"{prefix}{key} {problem}, got {value!r}.")
+
+
+def _path_problem(key: str, value: Any, *, directory: bool) -> str | None:
+    """Why ``value`` cannot be the path ``key`` names (``None``: it can)."""
+    if not isinstance(value, str) or not value.strip():
+        return f"{key} must be a path, got {value!r}."
+    path = Path(value).expanduser()
+    if not directory:  # must exist: the dataset
+        if not path.exists():
+            return (
+                f"dataset.path {str(path)!r} does not exist (collect one with "
+                "recipes/collect.py, or leave dataset.path unset to let the recipe collect "
+                "and cache one)."
+            )
+        return None
+    for node in (path, *path.parents):  # the run directory, or what will hold it
+        if node.exists():
+            if not node.is_dir():
+                where = "is" if node == path else f"is under {str(node)!r}, which is"
+                return f"{key}={value!r} {where} a file, not a directory; choose another {key}."
+            return None
+    return None
+
+
+def check_recipe_config(config: Mapping[str, Any], error: type[Exception] = ConfigError) -> None:
+    """Check a composed recipe config (``recipes/train.py``'s) without importing torch.
+
+    The algorithm section against its method's keys (``configs/algorithm/<name>.yaml``)
+    and :data:`ALGORITHM_RULES` (``None`` means the default, as in
+    :func:`~torchrl_gofar.training.resolve_params`), the other keys against
+    :data:`CONFIG_RULES`, ``dataset.path`` exists, and ``run_dir`` is (or will be) a
+    directory. Raises ``error`` (:class:`ConfigError`) naming the key.
+
+    Examples:
+        >>> from torchrl_gofar.training.defaults import recipe_defaults
+        >>> cfg = recipe_defaults()
+        >>> cfg["run_dir"], cfg["batch_size"] = "runs/x", 0
+        >>> check_recipe_config(cfg)
+        Traceback (most recent call last):
+        ...
+        torchrl_gofar.training.config.ConfigError: batch_size must be an integer >= 1, got 0.
+    """
+    algo = config.get("algorithm")
+    algo = dict(algo) if isinstance(algo, Mapping) else {"name": algo}
+    name = algo.pop("name", None)
+    if not isinstance(name, str) or not (CONFIG_DIR / "algorithm" / f"{name}.yaml").is_file():
+        known = sorted(p.stem for p in (CONFIG_DIR / "algorithm").glob("*.yaml"))
+        raise error(f"Unknown algorithm {name!r}; choose from {known}.")
+    accepted = algorithm_defaults(name)
+    unknown = sorted(set(algo) - set(accepted))
+    if unknown:
+        raise error(f"Unknown {name} option(s) {unknown}; {name} accepts {sorted(accepted)}.")
+    check({k: v for k, v in algo.items() if v is not None}, ALGORITHM_RULES, f"{name}.", error)
+    check(config, CONFIG_RULES, error=error)
+    dataset = config.get("dataset") or {}
+    problems = []
+    if isinstance(dataset, Mapping) and dataset.get("path") is not None:
+        problems.append(_path_problem("dataset.path", dataset["path"], directory=False))
+    if config.get("run_dir") is not None:
+        problems.append(_path_problem("run_dir", config["run_dir"], directory=True))
+    for problem in problems:
+        if problem:
+            raise error(problem)

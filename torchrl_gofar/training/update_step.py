@@ -43,10 +43,9 @@ from torchrl.modules import MLP
 from torchrl.objectives import LossModule, SoftUpdate
 
 from torchrl_gofar.networks import GoalConditionedMLP
+from torchrl_gofar.training.schema import PRECISIONS
 
 __all__ = ["PRECISIONS", "UpdateStep", "autocast_context"]
-
-PRECISIONS = ("fp32", "bf16")
 
 
 def autocast_context(
@@ -175,9 +174,8 @@ class UpdateStep:
         self.device = next(iter(loss.parameters())).device
         # TorchRL losses build in_keys lazily; built now, a compiled call's guards see
         # the same object on every call (else the second call recompiles)
-        _ = loss.in_keys
-        if discriminator_loss is not None:
-            _ = discriminator_loss.in_keys
+        for built in (loss, discriminator_loss):
+            getattr(built, "in_keys", None)  # a loss may not declare in_keys at all
         if precision != "fp32":
             # autocast runs the matmuls in bfloat16; the networks hand float32 back, so
             # the losses' arithmetic (residuals, squares, log-sum-exp) stays float32
