@@ -256,9 +256,7 @@ def train_planner(
     norms = normalizers_from_dataset(view.dataset)
     algo = build_algorithm(algorithm, task, norms, resolved).to(device)
     relabel = HindsightRelabel.from_dataset(view.dataset, device=device, **algo.relabel)
-    buffer = view.dataset.to_replay_buffer(
-        batch_size, transforms=[relabel], device=device, packed=True
-    )
+    buffer = view.dataset.to_replay_buffer(batch_size, transforms=[relabel], device=device)
     train_step = UpdateStep.from_algorithm(algo, buffer)  # the recipe's step
     n_sub = num_subgoals or max(1, task.max_steps // k)
     probe = _probe_pairs(view, 1024, torch.Generator().manual_seed(seed + 1))

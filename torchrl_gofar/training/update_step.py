@@ -186,9 +186,15 @@ class UpdateStep:
             # on a GPU, "reduce-overhead" replays the compiled graphs as CUDA graphs;
             # NOT yet run on a GPU (docs/performance.md)
             mode = "reduce-overhead" if self.device.type == "cuda" else None
-            self._main = torch.compile(self._main_backward, dynamic=False, mode=mode)
+            # fallback_random: the losses' random draws (the penalty's interpolates, AM's
+            # random actions) come from torch's generator as in eager mode, not from
+            # inductor's own, so a compiled run draws what an eager one draws
+            options = {"fallback_random": True}
+            if mode is not None:
+                options["triton.cudagraphs"] = True
+            self._main = torch.compile(self._main_backward, dynamic=False, options=options)
             self._discriminator = torch.compile(
-                self._discriminator_backward, dynamic=False, mode=mode
+                self._discriminator_backward, dynamic=False, options=options
             )
         self._last_discriminator: dict[str, Tensor] | None = None
         if loss_bound is not None and not loss_bound > 0:
