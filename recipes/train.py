@@ -168,5 +168,23 @@ def main(cfg: DictConfig) -> dict:
     return finals[0] if len(finals) == 1 else finals
 
 
+def _drop_removed_overrides(argv: list[str]) -> list[str]:
+    """``fast_path=...`` (removed with the plain-tensor fast path) is dropped with one line."""
+    kept = []
+    for arg in argv:
+        if arg.lstrip("+~").split("=", 1)[0] == "fast_path":
+            print(
+                f"note: {arg} is ignored: the plain-tensor fast path is gone; every method "
+                "trains with one step, torchrl_gofar.training.UpdateStep over the TorchRL "
+                "losses (the same numbers: tests/test_golden_traces.py), so there is nothing "
+                "to choose.",
+                file=sys.stderr,
+            )
+            continue
+        kept.append(arg)
+    return kept
+
+
 if __name__ == "__main__":
+    sys.argv = _drop_removed_overrides(sys.argv)
     main()

@@ -184,3 +184,23 @@ def test_the_library_losses_build_their_in_keys_at_construction(cache, tmp_path)
                 assert loss._in_keys is not None, type(loss).__name__
                 seen.add(type(loss))
     assert seen == set(ours)
+
+
+def test_a_config_that_still_sets_fast_path_is_told_it_is_gone():
+    import subprocess
+    import sys
+
+    from torchrl_gofar.training import resolve_config
+
+    with pytest.warns(UserWarning, match="fast path is gone"):
+        cfg = resolve_config({"fast_path": True})
+    assert "fast_path" not in cfg
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "train.py"
+    out = subprocess.run(
+        [sys.executable, str(recipe), "fast_path=false", "batch_size=0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "fast_path=false is ignored: the plain-tensor fast path is gone" in out.stderr
+    assert out.returncode == 1 and "batch_size must be an integer >= 1" in out.stderr
