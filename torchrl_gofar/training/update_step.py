@@ -182,16 +182,16 @@ class UpdateStep:
             _float_outputs(loss, discriminator_loss, reward)
         self._main = self._main_backward
         self._discriminator = self._discriminator_backward
+        # with CUDA graphs a compiled call's outputs live in the graph's buffers, which the
+        # next replay overwrites: the statistics are cloned out
+        self._clone_stats = bool(compile) and self.device.type == "cuda"
         if compile:
-            # on a GPU, "reduce-overhead" replays the compiled graphs as CUDA graphs;
-            # NOT yet run on a GPU (docs/performance.md)
-            mode = "reduce-overhead" if self.device.type == "cuda" else None
             # fallback_random: the losses' random draws (the penalty's interpolates, AM's
             # random actions) come from torch's generator as in eager mode, not from
-            # inductor's own, so a compiled run draws what an eager one draws
-            options = {"fallback_random": True}
-            if mode is not None:
-                options["triton.cudagraphs"] = True
+            # inductor's own, so a compiled run draws what an eager one draws. On a GPU
+            # the graphs are replayed as CUDA graphs (mode="reduce-overhead"'s option);
+            # NOT yet run on a GPU (docs/performance.md)
+            options = {"fallback_random": True, "triton.cudagraphs": self._clone_stats}
             self._main = torch.compile(self._main_backward, dynamic=False, options=options)
             self._discriminator = torch.compile(
                 self._discriminator_backward, dynamic=False, options=options
@@ -271,6 +271,8 @@ class UpdateStep:
         opt.zero_grad(set_to_none=True)
         stats = self._discriminator(batch)
         opt.step()
+        if self._clone_stats:
+            stats = {k: v.clone() for k, v in stats.items()}
         self._last_discriminator = stats
         return stats
 
@@ -289,6 +291,8 @@ class UpdateStep:
         self.optimizer.zero_grad(set_to_none=True)
         stats = self._main(batch)
         self.optimizer.step()
+        if self._clone_stats:
+            stats = {k: v.clone() for k, v in stats.items()}
         if self.target_updater is not None and (update + 1) % self.target_update_every == 0:
             self.target_updater.step()
         if disc is not None:
