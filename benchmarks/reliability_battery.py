@@ -28,7 +28,7 @@ acceptance, slow refusal and new-user frictions; the report counts outcomes
 per group and in total. Only ``one-line error``, ``correct handling`` and
 ``skipped`` are passes.
 
-Usage (about 40 minutes on the loaded 2-core machine; each train.py start imports
+Usage (about 20 minutes on the 2-core machine at load ~2; each train.py start imports
 torch and torchrl)::
 
     OMP_NUM_THREADS=1 python benchmarks/reliability_battery.py              # all cases
@@ -184,9 +184,23 @@ def _is_traceback(out: str) -> bool:
     return "Traceback (most recent call last)" in out or "Error executing job" in out
 
 
+# a refusal's own line: ours, an exception's, argparse's or Hydra's (whose text goes on with
+# the options it knows)
+_MESSAGE = re.compile(r"^(RAISED |error: |\S*Error: |\S+\.py: error: |(In '\w+': )?Could not )")
+
+
 def _last_line(out: str) -> str:
-    lines = [line for line in out.strip().splitlines() if line.strip()]
-    return lines[-1][:200] if lines else ""
+    """The message of a run: its last error line if any (progress bars, warnings and the
+    summary skipped), else its last line."""
+    lines = [line.strip() for line in re.split(r"[\r\n]+", out) if line.strip()]
+    lines = [line for line in lines if not line.startswith("Set the environment variable HYDRA")]
+    for line in reversed(lines):
+        if _MESSAGE.match(line):
+            return line[:240]
+        at = line.find("error: ")
+        if at > 0 and line[at - 1] in "]?)":  # printed right after a progress bar
+            return line[at:][:240]
+    return lines[-1][:240] if lines else ""
 
 
 def _crashed(r: Result) -> tuple[str, str] | None:
@@ -210,7 +224,9 @@ def classify_error(r: Result, mention: str, raised: str | None = None) -> tuple[
     if _is_traceback(r.out):
         return TRACE, detail
     if raised is not None and "RAISED" in r.out and not re.search(rf"RAISED (?:{raised}):", r.out):
-        return UNCLEAR, "not the documented exception: " + detail
+        # an exception the library does not document for this input: what a user sees as a
+        # traceback (the snippet's wrapper prints only its last line)
+        return TRACE, "undocumented exception: " + detail
     if re.search(mention, r.out, re.IGNORECASE | re.DOTALL):
         return ONE_LINE, detail
     return UNCLEAR, detail
@@ -626,7 +642,11 @@ def run_file_cases(fx: Fixtures) -> list[Case]:
                     """
                 )
                 assert r.rc == 0, r.out
-            return classify_error(_resume(fx, run_dir, timeout=180), mention)
+            r = _resume(fx, run_dir, timeout=180)
+            if r.rc == 0:
+                said = [ln for ln in r.out.splitlines() if "checkpoint" in ln]
+                return SILENT, "exit 0: " + (said[0] if said else _last_line(r.out))[:200]
+            return classify_error(r, mention)
 
         return run
 
@@ -1089,6 +1109,17 @@ def dataset_cases(fx: Fixtures) -> list[Case]:
             raw_metadata("[" * 100000 + "]" * 100000, r"metadata\.json"),
         )
     )
+
+    def deep_metadata_cli(work: Path):
+        path = fx.copy_data(work, "edited")
+        (path / "metadata.json").write_text("[" * 100000 + "]" * 100000)
+        return classify_error(
+            sh(fx.train_cmd(work / "run", f"dataset.path={path}")), r"metadata\.json"
+        )
+
+    cases.append(
+        Case("metadata.json nested 100,000 deep: train.py", "signal crashes", deep_metadata_cli)
+    )
     cases.append(
         Case(
             "metadata.json: num_transitions -1, checksums recomputed",
@@ -1120,19 +1151,25 @@ def dataset_cases(fx: Fixtures) -> list[Case]:
     def outside_file(work: Path):
         path = fx.copy_data(work, "edited")
 
-        def edit(meta):
-            first = sorted(meta["tensors"])[0]
-            meta["tensors"][first]["file"] = "../../../../../../etc/hostname"
+        first = json.loads((path / "metadata.json").read_text())["tensors"]
+        first = sorted(first.items())[0][1]
+        outside = "../" * len(path.parts) + "etc/passwd"
 
-        with contextlib.suppress(OSError, KeyError):
-            rewrite_metadata(path, edit)
+        def edit(meta):
+            for info in meta["tensors"].values():
+                if info["file"] == first["file"]:
+                    info["file"], info["shape"] = outside, [1]
+                    info["dtype"] = "uint8"
+
+        (path / first["file"]).unlink()  # so that only the outside file is left to refuse
+        rewrite_metadata(path, edit)
         r = py(
             f"""
             from torchrl_gofar.data import EpisodicDataset
             EpisodicDataset.load({str(path)!r})
             """
         )
-        return classify_error(r, r"outside|not a file of this dataset", raised=r"Dataset\w*Error")
+        return classify_error(r, r"outside", raised=r"Dataset\w*Error")
 
     cases.append(
         Case("metadata.json: a tensor file outside the dataset", "silent acceptance", outside_file)
@@ -1410,9 +1447,17 @@ def collect_cases(fx: Fixtures) -> list[Case]:
         def run(work: Path):
             out = work / "coll"
             args = collect_cmd(
-                "--task", "FetchReach", "--episodes", "4", "--shard-episodes", "2",
-                "--workers", "0", "--out", str(out),
-            )  # fmt: skip
+                "--task",
+                "FetchReach",
+                "--episodes",
+                "4",
+                "--shard-episodes",
+                "2",
+                "--workers",
+                "0",
+                "--out",
+                str(out),
+            )
             shards = Path(f"{out}.shards")
             # a first collection interrupted after its shards were written
             r = py(
@@ -1452,7 +1497,7 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                 "2",
                 "--out",
                 str(work / "killed"),
-            ),  # fmt: skip
+            ),
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -1512,7 +1557,7 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                     "1",
                     "--out",
                     str(disk / "push"),
-                ),  # fmt: skip
+                ),
                 timeout=600,
             )
             category, detail = classify_error(r, r"No space left|disk full")
@@ -1536,7 +1581,7 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                 "0",
                 "--out",
                 str(work / "o"),
-            ),  # fmt: skip
+            ),
             fsize_kib=16,
         )
         return classify_error(r, r"file-size limit|File too large|ulimit")
@@ -1606,7 +1651,7 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                     str(path),
                     "--out",
                     str(work / "out"),
-                )  # fmt: skip
+                )
             )
             outcome = classify_error(r, mention)
             if outcome[0] == ONE_LINE and "Weights only" in r.out:
@@ -1642,8 +1687,18 @@ def collect_cases(fx: Fixtures) -> list[Case]:
             if kind == "under a file":
                 (work / "afile").write_text("x")
                 out = work / "afile" / "ds"
-                r = sh(collect_cmd("--task", "FetchReach", "--episodes", "1", "--workers", "0",
-                                   "--out", str(out)))  # fmt: skip
+                r = sh(
+                    collect_cmd(
+                        "--task",
+                        "FetchReach",
+                        "--episodes",
+                        "1",
+                        "--workers",
+                        "0",
+                        "--out",
+                        str(out),
+                    )
+                )
             else:
                 ro = work / "ro"
                 ro.mkdir()
@@ -1651,8 +1706,18 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                 with read_only(ro) as ok:
                     if not ok:
                         return SKIPPED, "cannot make a read-only mount here"
-                    r = sh(collect_cmd("--task", "FetchReach", "--episodes", "1", "--workers",
-                                       "0", "--out", str(out)))  # fmt: skip
+                    r = sh(
+                        collect_cmd(
+                            "--task",
+                            "FetchReach",
+                            "--episodes",
+                            "1",
+                            "--workers",
+                            "0",
+                            "--out",
+                            str(out),
+                        )
+                    )
             category, detail = classify_error(r, re.escape(str(out)))
             if category == ONE_LINE and ".shards" in r.out:
                 return UNCLEAR, "names the internal .shards directory: " + detail
@@ -1665,14 +1730,14 @@ def collect_cases(fx: Fixtures) -> list[Case]:
             "collect.py --out under a file names the user's path",
             "new-user frictions",
             out_problem("under a file"),
-        )  # fmt: skip
+        )
     )
     cases.append(
         Case(
             "collect.py --out in a read-only directory names the user's path",
             "new-user frictions",
             out_problem("read-only"),
-        )  # fmt: skip
+        )
     )
     return cases
 
@@ -2345,8 +2410,9 @@ def library_cases(fx: Fixtures) -> list[Case]:
             return CORRECT, "reported, naming the damaged file: " + _last_line(r.out)
         return classify_error(r, r"final\.json")
 
-    cases.append(Case("report.py on a run whose final.json is cut short", "tracebacks",
-                      report_damaged_final))  # fmt: skip
+    cases.append(
+        Case("report.py on a run whose final.json is cut short", "tracebacks", report_damaged_final)
+    )
 
     def sweep_bad_algorithm(work: Path):
         return classify_error(
@@ -2360,7 +2426,7 @@ def library_cases(fx: Fixtures) -> list[Case]:
                     str(work / "s"),
                     "--dry-run",
                 ]
-            ),  # fmt: skip
+            ),
             "nonexistent",
         )
 
@@ -2372,16 +2438,19 @@ def library_cases(fx: Fixtures) -> list[Case]:
         r = sh([PY, "recipes/train.py", "--cfg", "job"])
         return classify_ok(r, lambda: None if "updates:" in r.out else "no config printed")
 
-    cases.append(Case("train.py --cfg job (the README's config print)", "new-user frictions",
-                      cfg_job))  # fmt: skip
+    cases.append(
+        Case("train.py --cfg job (the README's config print)", "new-user frictions", cfg_job)
+    )
 
     def slow_marker(work: Path):
         """Issue 34: the slowest tests (multi-process recipe and sweep runs) behind a marker
         that the default ``pytest -q`` deselects. (The 10-minute budget itself is not
         measured here: it needs an idle machine.)"""
         r = sh([PY, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"], timeout=600)
-        s = sh([PY, "-m", "pytest", "--collect-only", "-q", "-m", "slow", "-p",
-                "no:cacheprovider"], timeout=600)  # fmt: skip
+        s = sh(
+            [PY, "-m", "pytest", "--collect-only", "-q", "-m", "slow", "-p", "no:cacheprovider"],
+            timeout=600,
+        )
 
         def check():
             found = re.search(r"(\d+)/(\d+) tests collected \((\d+) deselected\)", r.out)
@@ -2458,6 +2527,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep", action="store_true", help="keep the work directory")
     args = parser.parse_args(argv)
     base = Path(tempfile.mkdtemp(prefix="battery_"))
+    try:
+        return _run(args, base)
+    finally:
+        if not args.keep:
+            shutil.rmtree(base, ignore_errors=True)
+        else:
+            print(f"work directory kept: {base}")
+
+
+def _run(args: argparse.Namespace, base: Path) -> int:
     t0 = time.perf_counter()
     fx = Fixtures(base, collect=not args.list)
     cases = all_cases(fx)
@@ -2471,7 +2550,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{group} ({len(members)}): {GROUPS[group]}")
             print("".join(f"  - {name}\n" for name in members), end="")
         print(f"{len(cases)} cases")
-        shutil.rmtree(base, ignore_errors=True)
         return 0
     try:
         for i, case in enumerate(cases):
@@ -2509,8 +2587,6 @@ def main(argv: list[str] | None = None) -> int:
                 indent=1,
             )
         )
-    if not args.keep:
-        shutil.rmtree(base, ignore_errors=True)
     return 1 if any(c.outcome[0] not in PASSES for c in cases) else 0
 
 

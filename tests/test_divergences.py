@@ -308,3 +308,11 @@ def test_public_kl_is_the_unstable_form_of_the_public_code():
     big = torch.tensor([0.0, 1.0, 100.0])
     assert math.isinf(float(public.dual_term(big)))
     assert math.isfinite(float(stable.dual_term(big)))
+
+
+def test_the_schemas_list_of_builtin_divergences_is_the_registry():
+    """The recipe refuses a misspelled name before torch loads, from this list."""
+    from torchrl_gofar.divergences import available_divergences
+    from torchrl_gofar.training.schema import BUILTIN_DIVERGENCES
+
+    assert sorted(BUILTIN_DIVERGENCES) == sorted(available_divergences())

@@ -599,3 +599,54 @@ def test_every_test_listed_as_slow_exists():
             tree = ast.parse((ROOT / path).read_text())
             names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
             assert name in names, test_id
+
+
+def test_files_nested_past_the_recursion_limit_are_one_line_errors(tmp_path):
+    """Were: RecursionError tracebacks (a 100,000-deep config.yaml on resume; metadata.json)."""
+    from torchrl_gofar.data import DatasetError, EpisodicDataset
+
+    deep = tmp_path / "config.yaml"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(RunError, match="nested deeper than Python's recursion limit"):
+        _load_yaml(deep)
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "metadata.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(DatasetError, match="nested deeper"):
+        EpisodicDataset.load(ds)
+
+
+def test_a_checkpoint_that_is_a_dangling_link_is_not_taken_for_no_checkpoint(cache, tmp_path):
+    """Was: resume=true on a last.pt linking to nothing (an unmounted disk) started over."""
+    run = tmp_path / "run"
+    train(tiny(cache, run), log=lambda *_: None)
+    ckpt = run / CHECKPOINT
+    ckpt.unlink()
+    ckpt.symlink_to(tmp_path / "gone" / "last.pt")
+    with pytest.raises(RunError, match="symbolic link .* does not exist"):
+        Trainer(tiny(cache, run, resume=True, updates=6), log=lambda *_: None).run()
+    assert (run / "eval.csv").exists() and ckpt.is_symlink()  # nothing restarted
+
+
+def test_a_dataset_path_a_killed_save_left_restorable_is_not_refused_early(tmp_path):
+    """Was: train.py said the dataset did not exist, where the load would have restored it."""
+    from torchrl_gofar.training.defaults import recipe_defaults
+    from torchrl_gofar.training.schema import check_recipe_config
+
+    cfg = recipe_defaults()
+    cfg["run_dir"] = str(tmp_path / "run")
+    cfg["dataset"] = {**cfg["dataset"], "path": str(tmp_path / "ds")}
+    with pytest.raises(ConfigError, match="does not exist"):
+        check_recipe_config(cfg)
+    (tmp_path / ".ds.old-123-0123456789ab").mkdir()  # the copy a killed save moved aside
+    check_recipe_config(cfg)
+
+
+def test_bad_values_that_needed_torch_are_refused_before_it(tmp_path):
+    """Were 5.6-7.7 s each (checked after torch loaded): device, divergence, batch size."""
+    for over, message in (
+        ("device=foo", "device must be a torch device"),
+        ("algorithm.divergence=klx", "is not a built-in f-divergence"),
+    ):
+        line = one_line_error(run([str(TRAIN), over, f"run_dir={tmp_path / 'r'}"]))
+        assert message in line

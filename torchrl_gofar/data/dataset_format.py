@@ -145,6 +145,11 @@ def _read_metadata(path: Path) -> dict:
         meta = json.loads(meta_path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise DatasetCorruptedError(f"{meta_path} is not valid JSON: {err}") from None
+    except RecursionError:  # a crafted file nested deeper than the decoder's stack
+        raise DatasetCorruptedError(
+            f"{meta_path} is nested deeper than Python's recursion limit: not a dataset's "
+            "metadata (a few levels deep)."
+        ) from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{meta_path} does not describe a {FORMAT_NAME} dataset.")
     version = meta.get("format_version")

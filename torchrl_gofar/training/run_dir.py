@@ -160,6 +160,11 @@ def _load_yaml(path: Path, *, given: Mapping | None = None) -> dict:
         raise RunError(
             f"{path} is not a readable run config (only plain YAML data is read; {problem})."
         ) from None
+    except RecursionError:  # a crafted file nested deeper than the parser's stack
+        raise RunError(
+            f"{path} is not a readable run config (nested deeper than Python's recursion "
+            "limit; a run's config is a few levels deep)."
+        ) from None
     except OSError as err:
         raise RunError(f"cannot read {path} ({err.strerror or err}).") from None
     if not isinstance(data, dict):

@@ -138,12 +138,58 @@ _DIVERGENCE = re.compile(
 )
 
 
+#: the f-divergences ``torchrl_gofar.divergences`` registers (names and aliases), so that a
+#: misspelled name is refused before torch loads; ``tests/test_divergences.py`` keeps this
+#: list equal to the registry's. A user's own divergence comes by import path.
+BUILTIN_DIVERGENCES = (
+    "chi2",
+    "chi2_paper",
+    "chi_square",
+    "chi_squared",
+    "hellinger",
+    "jensen_shannon",
+    "js",
+    "kl",
+    "kl_public",
+    "kl_unstable",
+    "kullback_leibler",
+    "neyman",
+    "neyman_chi2",
+    "pearson",
+    "pearson_chi2",
+    "reverse_kl",
+    "reverse_kullback_leibler",
+    "rkl",
+    "squared_hellinger",
+)
+
+
 def _divergence(value: Any) -> str | None:
-    # the spelling only; whether the name is registered (or the path names an FDivergence)
-    # is resolve_config's check, which needs torch
+    # the spelling only; whether the name is registered (a Python caller may have
+    # registered its own) or the path names an FDivergence is resolve_config's check
     if value is None or (isinstance(value, str) and _DIVERGENCE.match(value.strip())):
         return None
     return "must be a registered f-divergence name or an import path 'package.module:ClassName'"
+
+
+def _builtin_divergence(value: Any) -> str | None:
+    # on the command line a name can only be a built-in one (nothing has registered yours)
+    if value is None or ":" in str(value) or str(value).strip().lower() in BUILTIN_DIVERGENCES:
+        return None
+    return (
+        f"is not a built-in f-divergence (choose from {list(BUILTIN_DIVERGENCES)}; your own "
+        "by import path 'package.module:ClassName')"
+    )
+
+
+_DEVICE = re.compile(r"^(cpu|cuda|mps|xpu|meta|hpu|npu|xla|privateuseone)(:\d+)?$")
+
+
+def _device(value: Any) -> str | None:
+    # the spelling only; whether this machine has it is resolve_config's check (torch)
+    if isinstance(value, str) and _DEVICE.match(value.strip()):
+        return None
+    return "must be a torch device such as 'cpu', 'cuda' or 'cuda:1'"
 
 
 def _seeds(value: Any) -> str | None:
@@ -214,6 +260,7 @@ CONFIG_RULES: dict[str, Callable[[Any], str | None]] = {
     "dataset.seed": Integer(0),
     "dataset.workers": Integer(0, nullable=True),
     "dataset.verify": _flag,
+    "device": _device,
     "precision": Choice(PRECISIONS),
     # a loss, parameter or optimiser moment beyond it stops the run (null: non-finite only)
     "divergence_bound": Number(0.0, open_lo=True, nullable=True),
@@ -270,7 +317,12 @@ def _path_problem(key: str, value: Any, *, directory: bool) -> str | None:
         return f"{key} must be a path, got {value!r}."
     path = Path(value).expanduser()
     if not directory:  # must exist: the dataset
-        if not path.exists():
+        # a save killed between its two renames leaves the copies beside the path; the
+        # load restores them (data/dataset_io.py), so that is no reason to refuse
+        restorable = any(path.parent.glob(f".{path.name}.old-*")) or any(
+            path.parent.glob(f".{path.name}.partial-*")
+        )
+        if not path.exists() and not restorable:
             return (
                 f"dataset.path {str(path)!r} does not exist (collect one with "
                 "recipes/collect.py, or leave dataset.path unset to let the recipe collect "
@@ -315,6 +367,9 @@ def check_recipe_config(config: Mapping[str, Any], error: type[Exception] = Conf
     if unknown:
         raise error(f"Unknown {name} option(s) {unknown}; {name} accepts {sorted(accepted)}.")
     check({k: v for k, v in algo.items() if v is not None}, ALGORITHM_RULES, f"{name}.", error)
+    problem = _builtin_divergence(algo.get("divergence"))
+    if problem:
+        raise error(f"{name}.divergence {problem}, got {algo['divergence']!r}.")
     check(config, CONFIG_RULES, error=error)
     dataset = config.get("dataset") or {}
     problems = []
@@ -325,3 +380,18 @@ def check_recipe_config(config: Mapping[str, Any], error: type[Exception] = Conf
     for problem in problems:
         if problem:
             raise error(problem)
+    if isinstance(dataset, Mapping) and dataset.get("path") is not None:
+        _check_batch_against_metadata(config, Path(dataset["path"]).expanduser(), error)
+
+
+def _check_batch_against_metadata(config: Mapping, path: Path, error: type[Exception]) -> None:
+    """``batch_size`` no larger than the dataset, from its ``metadata.json`` (plain JSON)."""
+    import json
+
+    try:
+        rows = json.loads((path / "metadata.json").read_text()).get("num_transitions")
+    except (OSError, ValueError, RecursionError, AttributeError):
+        return  # the dataset's own load says what is wrong with it
+    batch = config.get("batch_size")
+    if isinstance(rows, int) and isinstance(batch, int) and batch > rows:
+        raise error(f"batch_size={batch} exceeds the dataset's {rows} transitions.")

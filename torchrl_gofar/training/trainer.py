@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import random
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -222,6 +223,12 @@ class Trainer:
     def load_checkpoint(self) -> bool:
         """Continue from ``checkpoints/last.pt`` if there is one; whether there was."""
         path = self.run_dir / CHECKPOINT
+        if path.is_symlink() and not path.exists():  # a link to nothing: not "no checkpoint"
+            raise RunError(
+                f"{path} is a symbolic link to {os.readlink(path)!r}, which does not exist (an "
+                "unmounted disk?); the run would start over from update 0. Restore the target, "
+                "or delete the link to start over."
+            )
         if not path.exists():
             return False
         state = read_checkpoint(path, self.device)
@@ -411,7 +418,7 @@ class Trainer:
         """The losses of *every* update so far (watched on the device by the step)."""
         problem = self.stepper.health() if self.stepper is not None else None
         if problem is not None:
-            self._diverged(f"loss {problem}", {})
+            self._diverged(problem, {})
 
     def _check_weights(self) -> None:
         """Raise before a diverged network is evaluated, checkpointed or reported.

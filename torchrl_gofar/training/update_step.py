@@ -334,7 +334,7 @@ class UpdateStep:
             if self.loss_bound is None
             else f"non-finite or beyond +-{self.loss_bound:g}"
         )
-        return f"{terms} {what} at update {update}"
+        return f"{terms} {what} (first at update {update})"
 
     def reset_health(self) -> None:
         """Forget the record (e.g. after a checkpoint was restored)."""
