@@ -312,7 +312,13 @@ def test_public_kl_is_the_unstable_form_of_the_public_code():
 
 def test_the_schemas_list_of_builtin_divergences_is_the_registry():
     """The recipe refuses a misspelled name before torch loads, from this list."""
-    from torchrl_gofar.divergences import available_divergences
+    import ast
+    import subprocess
+    import sys
+
     from torchrl_gofar.training.schema import BUILTIN_DIVERGENCES
 
-    assert sorted(BUILTIN_DIVERGENCES) == sorted(available_divergences())
+    # a fresh interpreter: other tests register divergences of their own in this one
+    code = "from torchrl_gofar.divergences import available_divergences as a; print(a())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert sorted(BUILTIN_DIVERGENCES) == sorted(ast.literal_eval(out.stdout))

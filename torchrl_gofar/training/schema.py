@@ -389,9 +389,15 @@ def _check_batch_against_metadata(config: Mapping, path: Path, error: type[Excep
     import json
 
     try:
-        rows = json.loads((path / "metadata.json").read_text()).get("num_transitions")
+        meta = json.loads((path / "metadata.json").read_text())
+        rows, task = meta.get("num_transitions"), meta.get("task")
     except (OSError, ValueError, RecursionError, AttributeError):
         return  # the dataset's own load says what is wrong with it
+    wanted = (
+        (config.get("task") or {}).get("name") if isinstance(config.get("task"), Mapping) else None
+    )
+    if task != wanted:
+        return  # a dataset of another task: the load's task check names that first
     batch = config.get("batch_size")
     if isinstance(rows, int) and isinstance(batch, int) and batch > rows:
         raise error(f"batch_size={batch} exceeds the dataset's {rows} transitions.")
