@@ -21,6 +21,7 @@ from pathlib import Path
 
 from torchrl_gofar.data import EXPERT_TASKS, EpisodicDataset, collect
 from torchrl_gofar.envs.registry import get_task
+from torchrl_gofar.training.schema import restorable_dataset
 
 __all__ = ["cache_dir", "collect_composition", "dataset_cache_path", "prepare_dataset"]
 
@@ -130,7 +131,7 @@ def prepare_dataset(cfg: Mapping, *, log=print) -> EpisodicDataset:
     d = cfg["dataset"]
     if d["path"] is not None:
         path = Path(d["path"]).expanduser()
-        if not path.exists():
+        if not path.exists() and not restorable_dataset(path):  # else the load restores it
             raise FileNotFoundError(
                 f"dataset.path {str(path)!r} does not exist (collect one with recipes/collect.py, "
                 "or leave dataset.path unset to let the recipe collect and cache one)."

@@ -311,18 +311,21 @@ def check(
             raise error(f"{prefix}{key} {problem}, got {value!r}.")
 
 
+def restorable_dataset(path: Path) -> bool:
+    """Whether a save killed between its two renames left ``path``'s copies beside it
+    (``.<name>.old-*`` / ``.<name>.partial-*``): the load restores them, and says so."""
+    return any(path.parent.glob(f".{path.name}.old-*")) or any(
+        path.parent.glob(f".{path.name}.partial-*")
+    )
+
+
 def _path_problem(key: str, value: Any, *, directory: bool) -> str | None:
     """Why ``value`` cannot be the path ``key`` names (``None``: it can)."""
     if not isinstance(value, str) or not value.strip():
         return f"{key} must be a path, got {value!r}."
     path = Path(value).expanduser()
     if not directory:  # must exist: the dataset
-        # a save killed between its two renames leaves the copies beside the path; the
-        # load restores them (data/dataset_io.py), so that is no reason to refuse
-        restorable = any(path.parent.glob(f".{path.name}.old-*")) or any(
-            path.parent.glob(f".{path.name}.partial-*")
-        )
-        if not path.exists() and not restorable:
+        if not path.exists() and not restorable_dataset(path):
             return (
                 f"dataset.path {str(path)!r} does not exist (collect one with "
                 "recipes/collect.py, or leave dataset.path unset to let the recipe collect "
