@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "golden"))
+from record import make_cache  # noqa: E402  (tests/golden/record.py: the suite's dataset)
 
 #: the slowest tests, marked ``slow``: the default ``pytest -q`` deselects them
 #: (pyproject.toml: ``-m 'not slow'``), ``pytest -q -m slow`` runs them, ``.ci/run`` runs
@@ -54,19 +60,8 @@ def _one_torch_thread():
 def cache(tmp_path_factory):
     """A dataset cache holding a tiny self-collected random FetchReach dataset (10 episodes).
 
-    Shared by the training, fast-path and stacked-seed tests (``dataset.transitions=500``,
-    ``dataset.cache_dir=<cache>`` loads it instead of collecting).
+    Shared by the training, golden-trace and stacked-seed tests (``dataset.transitions=500``,
+    ``dataset.cache_dir=<cache>`` loads it instead of collecting); made by the golden
+    traces' own recorder, so the traces are recorded on exactly this dataset.
     """
-    from torchrl_gofar.data import collect
-
-    root = tmp_path_factory.mktemp("cache")
-    collect(
-        "FetchReach",
-        "random",
-        num_episodes=10,
-        seed=0,
-        num_workers=0,
-        progress=False,
-        path=root / "FetchReach-random-500-seed0",
-    )
-    return root
+    return make_cache(tmp_path_factory.mktemp("cache"))

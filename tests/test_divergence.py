@@ -257,4 +257,6 @@ def test_the_step_records_the_first_bad_update_without_a_host_sync(cache, tmp_pa
     step(3)
     step(4)
     problem = step.health()
-    assert problem is not None and problem.endswith("(first at update 3)") and "loss_value" in problem
+    assert (
+        problem is not None and problem.endswith("(first at update 3)") and "loss_value" in problem
+    )
