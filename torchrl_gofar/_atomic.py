@@ -14,6 +14,7 @@ recognisable as a leftover of a dead writer by its pid.
 
 from __future__ import annotations
 
+import errno
 import os
 import uuid
 from collections.abc import Iterator
@@ -64,3 +65,19 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def write_failure_hint(err: BaseException) -> str:
+    """Why a write most likely failed, in words: a file-size limit or a full disk.
+
+    An ``OSError`` carries its errno; torch's writer raises a ``RuntimeError`` without
+    one, so there a finite ``ulimit -f`` is named as the likely cause.
+    """
+    if getattr(err, "errno", None) == errno.EFBIG:
+        return "the file exceeds the file-size limit (ulimit -f)."
+    import resource  # POSIX only: imported where used (the module is read on any platform)
+
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if getattr(err, "errno", None) is None and limit != resource.RLIM_INFINITY:
+        return f"is the file-size limit (ulimit -f: {limit} bytes) too small, or the disk full?"
+    return "is the disk full?"

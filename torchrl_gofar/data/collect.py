@@ -14,7 +14,6 @@ directory, so that:
 
 from __future__ import annotations
 
-import errno
 import multiprocessing as mp
 import os
 import sys
@@ -29,9 +28,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
-from torchrl_gofar._atomic import atomic_path
+from torchrl_gofar._atomic import atomic_path, write_failure_hint
 from torchrl_gofar.data.dataset import DatasetCorruptedError, DatasetError, EpisodicDataset
-from torchrl_gofar.data.dataset_io import _file_size_limit
 from torchrl_gofar.data.experts import RandomPolicy, scripted_expert
 
 __all__ = ["collect", "expert_noise", "make_policy"]
@@ -197,15 +195,9 @@ def _collect_shard(
         with atomic_path(out) as tmp:  # a shard file is complete or absent
             torch.save(records, tmp)
     except (OSError, RuntimeError) as err:  # a full disk or a file-size limit: either
-        limit = _file_size_limit()
-        why = (
-            "the file exceeds the file-size limit (ulimit -f)"
-            if getattr(err, "errno", None) == errno.EFBIG
-            else f"is the file-size limit (ulimit -f: {limit} bytes) too small, or the disk full"
-            if limit is not None
-            else "is the disk full"
-        )
-        raise OSError(f"could not write the shard {out} ({err}); {why}?") from None
+        raise OSError(
+            f"could not write the shard {out} ({err}); {write_failure_hint(err)}"
+        ) from None
     return shard, sum(int(r["actions"].shape[0]) for r in records)
 
 

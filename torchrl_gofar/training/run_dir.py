@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from torchrl_gofar._atomic import atomic_write_text
+from torchrl_gofar._atomic import atomic_write_text, write_failure_hint
 from torchrl_gofar.evaluation import METRICS
 
 __all__ = [
@@ -182,22 +182,10 @@ def _load_yaml(path: Path, *, given: Mapping | None = None) -> dict:
 
 
 def _write_problem(err: BaseException) -> str:
-    """What a failed write means, in words: read-only, a file-size limit, or a full disk.
-
-    An ``OSError`` carries its errno; torch's writer raises a ``RuntimeError`` without
-    one, so there a finite ``ulimit -f`` is named as the likely cause.
-    """
-    code = getattr(err, "errno", None)
-    if code in (errno.EACCES, errno.EPERM, errno.EROFS):
+    """What a failed write means, in words: read-only, a file-size limit, or a full disk."""
+    if getattr(err, "errno", None) in (errno.EACCES, errno.EPERM, errno.EROFS):
         return "the run directory is read-only: choose a writable run_dir."
-    if code == errno.EFBIG:
-        return "the file exceeds the file-size limit (ulimit -f)."
-    import resource  # POSIX only, like fcntl: imported where used (reports read runs anywhere)
-
-    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-    if code is None and limit != resource.RLIM_INFINITY:
-        return f"is the file-size limit (ulimit -f: {limit} bytes) too small, or the disk full?"
-    return "is the disk full?"
+    return write_failure_hint(err)
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
