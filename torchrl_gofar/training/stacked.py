@@ -19,9 +19,10 @@ go on with the weights they would have had alone.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import torch
@@ -84,17 +85,18 @@ def train_stacked(
         return [Trainer(member_cfgs[0], log=log, on_evaluation=on_evaluation).run()]
 
     members: list[Trainer] = []
+    streams: dict[int, torch.Tensor] = {}  # each member's torch RNG state between its turns
     for c in member_cfgs:
         member = Trainer(c, log=log, on_evaluation=on_evaluation)
         # this member's stream starts where a separate run's would: right after its build
-        _STREAMS[id(member)] = torch.get_rng_state()
+        streams[id(member)] = torch.get_rng_state()
         members.append(member)
     finals: dict[int, dict[str, Any]] = {}
     diverged: list[RunDiverged] = []
     active: list[Trainer] = []
     for i, member in enumerate(members):
         try:
-            with _own_stream(member):
+            with _own_stream(member, streams):
                 final = member.start()
         except RunDiverged as err:  # diverged before: terminal, the others go on
             log(str(err))
@@ -107,15 +109,12 @@ def train_stacked(
     for m in active:
         m.stacked_with = len(active)
     try:
-        diverged += _lockstep(active, members, finals, cfg["updates"], log)
+        diverged += _lockstep(active, members, streams, finals, cfg["updates"], log)
     except BaseException:
         for m in active:
             m.close()
             m._unlock()
         raise
-    finally:
-        for m in members:
-            _STREAMS.pop(id(m), None)
     if diverged:
         done = [members[i].run_dir for i in sorted(finals)]
         err = RunDiverged(
@@ -129,32 +128,26 @@ def train_stacked(
     return [finals[i] for i in range(len(members))]
 
 
-#: each member's torch RNG state between its updates (keyed by the Trainer's id)
-_STREAMS: dict[int, torch.Tensor] = {}
-
-
-class _own_stream:
+@contextlib.contextmanager
+def _own_stream(member: Trainer, streams: dict[int, torch.Tensor]) -> Iterator[None]:
     """Run a block on ``member``'s RNG stream: its state swapped into the global generator.
 
     Inside the block the global stream *is* the member's, so its checkpoints
     save and its resume restores the member's own state, as a separate run's.
     """
-
-    def __init__(self, member: Trainer) -> None:
-        self.member = member
-
-    def __enter__(self) -> None:
-        self.saved = torch.get_rng_state()
-        torch.set_rng_state(_STREAMS[id(self.member)])
-
-    def __exit__(self, *exc: object) -> None:
-        _STREAMS[id(self.member)] = torch.get_rng_state()
-        torch.set_rng_state(self.saved)
+    saved = torch.get_rng_state()
+    torch.set_rng_state(streams[id(member)])
+    try:
+        yield
+    finally:
+        streams[id(member)] = torch.get_rng_state()
+        torch.set_rng_state(saved)
 
 
 def _lockstep(
     active: list[Trainer],
     members: list[Trainer],
+    streams: dict[int, torch.Tensor],
     finals: dict[int, dict[str, Any]],
     updates: int,
     log: Callable,
@@ -164,7 +157,7 @@ def _lockstep(
     while active:
         for m in list(active):
             try:
-                with _own_stream(m):
+                with _own_stream(m, streams):
                     if m.update_count < updates:
                         t0 = time.perf_counter()
                         stats = m.stepper(m.update_count)
