@@ -17,12 +17,8 @@ import time
 
 import torch
 
-from torchrl_gofar.data.experts import (
-    EXPERT_TASKS,
-    ActionFunctionPolicy,
-    RandomPolicy,
-    scripted_expert,
-)
+from torchrl_gofar.data.experts import EXPERT_TASKS
+from torchrl_gofar.data.experts.base import ActionFunctionPolicy, RandomPolicy, scripted_expert
 from torchrl_gofar.envs import get_task
 from torchrl_gofar.evaluation import evaluate
 

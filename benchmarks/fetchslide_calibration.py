@@ -25,7 +25,7 @@ import argparse
 import numpy as np
 import torch
 
-from torchrl_gofar.data.expert_fetchslide import DT, FetchSlideExpert, release_velocity
+from torchrl_gofar.data.experts.fetch_slide import DT, FetchSlideExpert, release_velocity
 from torchrl_gofar.envs.gym_robotics import RAW_FACTORIES
 
 COMMANDS = (0.2, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95, 1.0)

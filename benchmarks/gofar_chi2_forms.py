@@ -52,7 +52,10 @@ def main() -> None:
     discriminator = make_goal_discriminator(task.goal_dim)
     disc_loss = GoalDiscriminatorLoss(discriminator)
     reward = GoalDiscriminatorReward(discriminator)
-    loss = GoFARLoss(actor, value, divergence=args.divergence, delay_value=True)
+    # the settings the documented table was measured with (the class's defaults until 2026-12-25)
+    loss = GoFARLoss(
+        actor, value, divergence=args.divergence, dual_scale=1.0, action_reduction="sum"
+    )
     loss.make_value_estimator(gamma=0.98)
     target = SoftUpdate(loss, tau=0.05)
     optim = torch.optim.Adam(loss.parameters(), lr=5e-4)

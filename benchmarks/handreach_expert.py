@@ -17,8 +17,8 @@ import time
 
 import torch
 
-from torchrl_gofar.data.expert_handreach import HandReachExpert
-from torchrl_gofar.data.experts import RandomPolicy
+from torchrl_gofar.data.experts.base import RandomPolicy
+from torchrl_gofar.data.experts.hand_reach import HandReachExpert
 from torchrl_gofar.evaluation import evaluate
 
 

@@ -1297,8 +1297,7 @@ def dataset_cases(fx: Fixtures) -> list[Case]:
 
 _KILLED_SAVE = """
     import os, signal
-    import torchrl_gofar.data.dataset_format as fmt
-    import torchrl_gofar.data.dataset_io as dio
+    import torchrl_gofar.data.dataset as dsm
     from torchrl_gofar.data import EpisodicDataset
 
     def die():
@@ -1308,7 +1307,7 @@ _KILLED_SAVE = """
     new = EpisodicDataset.concat([d, d])
     print("NEW", new.compute_checksum(), flush=True)
     where = {where!r}
-    real_rename, real_remove_tree = os.rename, fmt._remove_tree
+    real_rename, real_remove_tree = os.rename, dsm._remove_tree
 
     def rename(a, b):
         if where == "before the rename" and ".partial-" in str(a):
@@ -1319,15 +1318,15 @@ _KILLED_SAVE = """
 
     os.rename = rename
     if where == "while writing":
-        dio._fsync_tree = lambda root: die()
+        dsm._fsync_tree = lambda root: die()
     if where == "after the renames":
-        dio._remove_old = lambda old: die()
+        dsm._remove_old = lambda old: die()
     if where == "inside the removal of the old copy":
         def remove_tree(p):
             if ".old-" in str(p):
                 die()
             real_remove_tree(p)
-        fmt._remove_tree = remove_tree
+        dsm._remove_tree = remove_tree
     new.save({path!r}, overwrite=True)
 """
 

@@ -64,7 +64,7 @@ def _policy_problem(path: str, err: BaseException) -> str:
 def _checked_policy(path: str):
     """A :class:`HERPolicyFactory` for ``path``, once the checkpoint has loaded here: a bad
     file is one line now instead of a traceback in every collection worker."""
-    from torchrl_gofar.online_her import HERPolicyFactory, load_her_policy
+    from torchrl_gofar.online import HERPolicyFactory, load_her_policy
 
     try:
         load_her_policy(path)

@@ -318,7 +318,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     from torchrl_gofar.data import EpisodicDataset
     from torchrl_gofar.envs.fetch_variants import fetch_variant
-    from torchrl_gofar.online_her import load_her_policy
+    from torchrl_gofar.online import load_her_policy
     from torchrl_gofar.planning import HierarchicalPolicy
 
     args.out.mkdir(parents=True, exist_ok=True)

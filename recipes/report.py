@@ -17,8 +17,8 @@ A run directory is any directory under RUNS_ROOT with a ``config.yaml``
 any warnings (unfinished runs, differing datasets) to stderr. ``--embed DOC``
 also writes the report (without its title, headings one level down) between
 DOC's ``<!-- report:begin ... -->`` and ``<!-- report:end -->`` lines
-(:mod:`torchrl_gofar.training.report_embed`). See
-:mod:`torchrl_gofar.training.report`.
+(:mod:`torchrl_gofar.reports.embed`). See
+:mod:`torchrl_gofar.reports.report`.
 """
 
 from __future__ import annotations
@@ -28,8 +28,9 @@ import os
 import sys
 from pathlib import Path
 
-from torchrl_gofar.training.report import METRICS, build_report
-from torchrl_gofar.training.report_embed import embed_report
+from torchrl_gofar.evaluation import METRICS
+from torchrl_gofar.reports.embed import embed_report
+from torchrl_gofar.reports.report import build_report
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -188,7 +188,7 @@ def run_one(dirs: list[Path], cmd: list[str]) -> tuple[Path, int, float]:
 
 def export_summaries(root: str, dest: str, write) -> None:
     """Copy the small files of every run under ``root`` to ``dest`` (docs/results/runs)."""
-    from torchrl_gofar.training.run_summaries import export_run_summaries
+    from torchrl_gofar.reports.run_summaries import export_run_summaries
 
     written = export_run_summaries(root, dest, logs=True)
     if written:
@@ -231,7 +231,8 @@ def main_ray(args, datasets: dict[str, str]) -> int:
         return 2
     from torchrl_gofar.data import DatasetError
     from torchrl_gofar.training import ConfigError
-    from torchrl_gofar.training.ray_tune import parse_search_space, tune_sweep
+    from torchrl_gofar.tune.search_space import parse_search_space
+    from torchrl_gofar.tune.sweep import tune_sweep
 
     storage = args.storage or args.root
     threads = args.threads or max(1, int(args.cpus_per_trial))

@@ -11,7 +11,7 @@ one with the best evaluation success so far is kept next to it as
 ``<stem>.best.pt``. At the end both are evaluated on ``--final-episodes``
 fresh episodes (deterministic actor, seeds disjoint from the periodic
 evaluations) and the results are printed (one JSON line each as well).
-Load an expert with ``torchrl_gofar.online_her.load_her_policy(path)`` or
+Load an expert with ``torchrl_gofar.online.load_her_policy(path)`` or
 collect data with it via ``HERPolicyFactory(path)``.
 """
 
@@ -27,7 +27,7 @@ import torch
 from torchrl_gofar.envs import available_tasks, get_task
 from torchrl_gofar.envs.fetch_variants import fetch_variant
 from torchrl_gofar.evaluation import evaluate
-from torchrl_gofar.online_her import load_her_checkpoint, load_her_policy, train_ddpg_her
+from torchrl_gofar.online import load_her_checkpoint, load_her_policy, train_ddpg_her
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -68,6 +68,7 @@ def make_batch(n: int = 6, seed: int = 1, num_random: int = 4) -> TensorDict:
 
 def make_loss(**kwargs):
     actor, qvalue = make_nets()
+    kwargs.setdefault("chain_target", "next_q")  # the paper's chaining, what these tests derive
     loss = ActionableModelLoss(actor, qvalue, **kwargs)
     loss.make_value_estimator(gamma=GAMMA)
     return loss, actor, qvalue
@@ -308,7 +309,11 @@ def test_chain_mdp_greedy_policy_reaches_goal():
     # smallest gap (state 0, 0.41 at gamma 0.8) on some seeds (1 of 6 tried);
     # at 0.1 all 8 seeds tried pass.
     loss = ActionableModelLoss(
-        actor, qvalue, conservative_coeff=0.1, generator=torch.Generator().manual_seed(0)
+        actor,
+        qvalue,
+        conservative_coeff=0.1,
+        chain_target="next_q",
+        generator=torch.Generator().manual_seed(0),
     )
     loss.make_value_estimator(gamma=0.8)
     updater = SoftUpdate(loss, tau=0.1)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from torchrl_gofar.data import EpisodicDataset, collect
-from torchrl_gofar.data.collect import _collect_shard
+from torchrl_gofar.data.shards import _collect_shard
 from torchrl_gofar.envs import get_task
 
 
@@ -208,7 +208,7 @@ def _bytes(t: torch.Tensor) -> torch.Tensor:
 @pytest.mark.parametrize(("task", "policy"), [("FetchReach", "random"), ("FetchPush", "expert")])
 def test_direct_gym_episodes_equal_torchrl_rollouts(tmp_path, task, policy):
     """The bare-simulator episode loop records exactly what ``env.rollout`` records."""
-    from torchrl_gofar.data.collect import _collect_shard, _direct_gym, make_policy
+    from torchrl_gofar.data.shards import _collect_shard, _direct_gym, make_policy
     from torchrl_gofar.envs import make_env
 
     # the direct loop is the one taken for this task and policy (else the test compares

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_gofar.training.report import build_report
+from torchrl_gofar.reports.report import build_report
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = Path("docs/results/runs")
@@ -41,7 +41,7 @@ def test_main_comparison_tables_regenerate_from_the_committed_summaries(tmp_path
 
 def test_the_tables_in_results_md_are_the_committed_report():
     """docs/results.md embeds docs/results/main/results.md between its markers, verbatim."""
-    from torchrl_gofar.training.report_embed import embed_report
+    from torchrl_gofar.reports.embed import embed_report
 
     doc = (REPO / "docs" / "results.md").read_text()
     report = (MAIN / "results.md").read_text()

@@ -376,14 +376,14 @@ def _raise(*args, **kwargs):
 
 def test_interrupted_save_leaves_nothing(task, tmp_path, monkeypatch):
     ds = _dataset(task, e=3)
-    monkeypatch.setattr("torchrl_gofar.data.dataset_io._fsync_tree", _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset._fsync_tree", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds")
     assert list(tmp_path.iterdir()) == []
     # interrupting an overwrite keeps the old dataset intact
     monkeypatch.undo()
     _dataset(task, e=2).save(tmp_path / "ds")
-    monkeypatch.setattr("torchrl_gofar.data.dataset_io._fsync_tree", _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset._fsync_tree", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds", overwrite=True)
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
@@ -394,8 +394,8 @@ def test_interrupted_save_leaves_nothing(task, tmp_path, monkeypatch):
 def test_hard_crash_leaves_nothing_loadable(task, tmp_path, monkeypatch, crash_in):
     # a crash where even the clean-up does not run (power cut, SIGKILL)
     ds = _dataset(task, e=3)
-    monkeypatch.setattr("torchrl_gofar.data.dataset_io._remove_tree", lambda path: None)
-    monkeypatch.setattr(f"torchrl_gofar.data.dataset_io.{crash_in}", _raise)
+    monkeypatch.setattr("torchrl_gofar.data.dataset._remove_tree", lambda path: None)
+    monkeypatch.setattr(f"torchrl_gofar.data.dataset.{crash_in}", _raise)
     with pytest.raises(_Interrupt):
         ds.save(tmp_path / "ds")
     assert not (tmp_path / "ds").exists()
@@ -755,7 +755,7 @@ sys.path.insert(0, {tests!r})
 from toy_tasks import toy_task
 from torchrl_gofar.envs.registry import register_task
 from torchrl_gofar.data import EpisodicDataset, DatasetWriteError
-import torchrl_gofar.data.dataset_io as dataset_io
+import torchrl_gofar.data.dataset as dataset_module
 task = register_task(toy_task("_FileSizeToy", 64, 3, 2, 50), overwrite=True)
 def make(e, seed):
     g = torch.Generator().manual_seed(seed)
@@ -769,7 +769,7 @@ resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, resource.RLIM_INFINITY))  # 
 for mode in ("checked", "written"):
     if mode == "written":  # past the check: torch's own EFBIG, SIGXFSZ ignored
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        dataset_io._file_size_limit = lambda: None
+        dataset_module._file_size_limit = lambda: None
     try:
         big.save(os.path.join(root, "ds"), overwrite=True)
     except DatasetWriteError as err:

@@ -17,7 +17,7 @@ from torchrl_gofar.objectives import (
     make_ddpg_her_loss,
     make_iql_loss,
 )
-from torchrl_gofar.online_her import ClampedTD0Estimator, HERDDPGLoss
+from torchrl_gofar.objectives.ddpg_her import ClampedTD0Estimator, HERDDPGLoss
 
 OBS, GOAL, ACT = 3, 2, 2
 

@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_gofar.reports.report import build_report
+from torchrl_gofar.reports.run_summaries import export_run_summaries
 from torchrl_gofar.training import RunDiverged, train, train_stacked
 from torchrl_gofar.training import stacked as stacked_module
-from torchrl_gofar.training.report import build_report
-from torchrl_gofar.training.run_summaries import export_run_summaries
 from torchrl_gofar.training.trainer import CHECKPOINT
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -200,7 +200,7 @@ def test_reports_and_sweeps_treat_a_diverged_run_as_a_result(tmp_path):
 def test_a_diverged_ray_trial_is_a_result_not_an_error(tmp_path):
     from types import SimpleNamespace
 
-    from torchrl_gofar.training.ray_results import trial_rows
+    from torchrl_gofar.tune.results import trial_rows
 
     def result(name, error):
         config = {"task": "FetchPush", "algorithm": "gofar", "seeds": [0]}

@@ -234,8 +234,7 @@ def test_docs_example_registers_a_working_divergence():
 
 @pytest.mark.parametrize("name", BUILTINS)
 def test_check_divergence_passes_every_builtin_and_agrees_with_scipy(name):
-    from torchrl_gofar.divergence_checks import numeric_conjugate
-    from torchrl_gofar.divergences import check_divergence
+    from torchrl_gofar.divergences import check_divergence, numeric_conjugate
 
     report = check_divergence(name)
     assert report.ok and report.failures == []

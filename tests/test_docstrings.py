@@ -17,7 +17,6 @@ import torchrl_gofar
 #: modules whose docstrings must hold examples (the public API's main pages)
 MUST_HAVE_EXAMPLES = {
     "torchrl_gofar.divergences",
-    "torchrl_gofar.divergence_checks",
     "torchrl_gofar.objectives.gofar",
     "torchrl_gofar.objectives.actionable_model",
     "torchrl_gofar.objectives.ddpg_her",
@@ -38,7 +37,7 @@ MODULES = sorted(
 
 @pytest.mark.parametrize("name", MODULES)
 def test_docstring_examples(name):
-    if name.endswith(("ray_tune", "ray_trial", "ray_results", "_ray", "ray_collect")):
+    if name.startswith("torchrl_gofar.tune.") or name.endswith(("_ray", "ray_collect")):
         pytest.importorskip("ray")
     module = importlib.import_module(name)
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)

@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_gofar.data.experts import FetchReachExpert, RandomPolicy
+from torchrl_gofar.data import FetchReachExpert, RandomPolicy
 from torchrl_gofar.envs import get_task, make_env
 from torchrl_gofar.evaluation import _episode_metrics, evaluate
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_gofar.data.expert_fetchslide import (
+from torchrl_gofar.data.experts.fetch_slide import (
     DT,
     PUCK_RADIUS,
     FetchSlideExpert,

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_gofar.data.expert_handreach import (
+from torchrl_gofar.data.experts.base import RandomPolicy
+from torchrl_gofar.data.experts.hand_reach import (
     FINGERTIP_SITES,
     HandReachExpert,
     hand_reach_xml_path,
 )
-from torchrl_gofar.data.experts import RandomPolicy
 from torchrl_gofar.envs.gym_robotics import RAW_FACTORIES
 from torchrl_gofar.evaluation import evaluate
 

@@ -114,8 +114,13 @@ def hand_losses(value, actor, td, divergence, gamma=GAMMA):
     return loss_value, loss_actor, w
 
 
+#: Algorithm 2's settings, which the hand formulas above write out (the constructor's
+#: defaults are the public code's: dual_scale 2, mean over action dims, target V)
+ALGORITHM_2 = {"delay_value": False, "dual_scale": 1.0, "action_reduction": "sum"}
+
+
 def make_loss(**kwargs) -> GoFARLoss:
-    loss = GoFARLoss(make_actor(), make_value(), **kwargs)
+    loss = GoFARLoss(make_actor(), make_value(), **{**ALGORITHM_2, **kwargs})
     loss.make_value_estimator(gamma=GAMMA)
     return loss
 
@@ -238,7 +243,7 @@ def test_soft_update_moves_only_the_target():
 
 
 def test_make_value_estimator_sets_gamma():
-    loss = GoFARLoss(make_actor(), make_value())
+    loss = GoFARLoss(make_actor(), make_value(), **ALGORITHM_2)
     td = make_batch(8)
     out_default = loss(td.clone())
     lv, _, _ = hand_losses(loss.value_network, loss.actor_network, td, DEFAULT, gamma=0.98)
@@ -271,7 +276,7 @@ def test_set_keys_and_missing_key_error():
 
 def test_probabilistic_actor_weighted_nll():
     actor = make_prob_actor()
-    loss = GoFARLoss(actor, make_value())
+    loss = GoFARLoss(actor, make_value(), **ALGORITHM_2)
     loss.make_value_estimator(gamma=GAMMA)
     assert loss.actor_loss_type == "nll"
     td = make_batch(16)
@@ -298,7 +303,9 @@ def test_max_weight_clips():
 
 def test_state_dict_round_trip():
     loss = make_loss(delay_value=True)
-    other = GoFARLoss(make_actor(seed=5), make_value(seed=6), delay_value=True)
+    other = GoFARLoss(
+        make_actor(seed=5), make_value(seed=6), **{**ALGORITHM_2, "delay_value": True}
+    )
     other.make_value_estimator(gamma=GAMMA)
     other.load_state_dict(loss.state_dict())
     td = make_batch(8)

@@ -60,7 +60,8 @@ def _dataset(seed: int = 0):
 def _train_tabular_value(batch: TensorDict, divergence: str) -> np.ndarray:
     value = TensorDictModule(Table(X, 1), ["observation"], ["state_value"])
     actor = TensorDictModule(Table(X, A), ["observation"], ["action"])
-    loss = GoFARLoss(actor, value, divergence=divergence)
+    # Algorithm 2's dual (scale 1, gradient through V(s')): the tabular solution it matches
+    loss = GoFARLoss(actor, value, divergence=divergence, delay_value=False, dual_scale=1.0)
     loss.make_value_estimator(gamma=GAMMA)
     params = [p for n, p in loss.named_parameters() if n.startswith("value_network_params")]
     opt = torch.optim.LBFGS(

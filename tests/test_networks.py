@@ -155,11 +155,12 @@ def test_qvalue_and_value_shapes_and_keys():
 
 
 def test_online_her_uses_the_factory():
-    from torchrl_gofar import online_her
+    from torchrl_gofar.online import checkpoint, learner
 
-    assert online_her.make_goal_actor_critic is networks.make_goal_actor_critic
-    assert online_her.GoalNormalizer is networks.GoalNormalizer
-    actor, critic = online_her.make_goal_actor_critic(OBS, GOAL, ACT, hidden=(8, 8))
+    for module in (checkpoint, learner):
+        assert module.make_goal_actor_critic is networks.make_goal_actor_critic
+        assert module.GoalNormalizer is networks.GoalNormalizer
+    actor, critic = networks.make_goal_actor_critic(OBS, GOAL, ACT, hidden=(8, 8))
     # checkpoint layout of the online DDPG+HER actor is unchanged
     assert sorted(actor.module.state_dict()) == [
         "mlp.0.bias",

@@ -12,13 +12,12 @@ from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from torchrl_gofar.data import EpisodicDataset
 from torchrl_gofar.envs import get_task
-from torchrl_gofar.online_her import (
+from torchrl_gofar.networks import GoalNormalizer, make_goal_actor_critic
+from torchrl_gofar.objectives.ddpg_her import HERDDPGLoss
+from torchrl_gofar.online import (
     EpisodeReplayBuffer,
-    GoalNormalizer,
-    HERDDPGLoss,
     HERPolicyFactory,
     load_her_policy,
-    make_goal_actor_critic,
     return_bounds,
     save_her_checkpoint,
     train_ddpg_her,

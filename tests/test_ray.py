@@ -27,8 +27,8 @@ import torch
 
 from torchrl_gofar.data import EpisodicDataset, collect
 from torchrl_gofar.training import train
-from torchrl_gofar.training.ray_tune import restore_run_dirs
 from torchrl_gofar.training.trainer import CHECKPOINT
+from torchrl_gofar.tune.trial import restore_run_dirs
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
@@ -165,7 +165,7 @@ def test_backend_ray_without_ray_is_one_clear_line(tmp_path, recipe):
 def test_search_space_parsing():
     from ray.tune.search.sample import Categorical, Float, Integer
 
-    from torchrl_gofar.training.ray_tune import parse_search_space
+    from torchrl_gofar.tune.search_space import parse_search_space
 
     space = parse_search_space(
         [
@@ -349,7 +349,7 @@ def test_random_search_with_asha_stops_the_worst_trials_early(ray_cluster, cache
 
 def _scores(run_dir: Path) -> dict[int, float]:
     """``update -> success_score`` from a run's eval.csv (what was reported to ASHA)."""
-    from torchrl_gofar.training.ray_tune import success_score
+    from torchrl_gofar.tune.search_space import success_score
 
     with open(run_dir / "eval.csv") as f:
         return {int(r["update"]): success_score(r) for r in csv.DictReader(f)}
@@ -373,7 +373,9 @@ def test_optuna_search(ray_cluster, cache, tmp_path):
 def test_docstring_examples():
     import doctest
 
-    from torchrl_gofar.training import ray_tune
+    from torchrl_gofar.tune import search_space
 
-    result = doctest.testmod(ray_tune, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(
+        search_space, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+    )
     assert result.attempted > 0 and result.failed == 0

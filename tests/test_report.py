@@ -14,16 +14,12 @@ import numpy as np
 import pytest
 import yaml
 
-from torchrl_gofar.training import paper_results, report_tables
-from torchrl_gofar.training.report import (
-    build_report,
-    find_runs,
-    format_markdown,
-    plot_learning_curves,
-    rank_values,
-    summarize,
-)
-from torchrl_gofar.training.report_tables import main_comparison
+from torchrl_gofar.reports import paper as paper_results
+from torchrl_gofar.reports import tables as report_tables
+from torchrl_gofar.reports.plots import plot_learning_curves
+from torchrl_gofar.reports.report import build_report
+from torchrl_gofar.reports.runs import find_runs
+from torchrl_gofar.reports.tables import format_markdown, main_comparison, rank_values, summarize
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("discounted_return", "final_distance", "success_rate")
@@ -178,9 +174,9 @@ def cell(mean, std, n, decimals):
 
 
 def test_docstring_examples():
-    from torchrl_gofar.training import report_ablations, report_embed, report_tables, runs
+    from torchrl_gofar.reports import embed, runs
 
-    for module in (runs, report_tables, paper_results, report_embed, report_ablations):
+    for module in (runs, report_tables, paper_results, embed):
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.attempted > 0 and result.failed == 0
 
@@ -286,7 +282,7 @@ def test_gofar_against_the_best_other_method(runs_root):
 
 
 def test_exported_summaries_give_the_same_report(runs_root, tmp_path):
-    from torchrl_gofar.training.run_summaries import export_run_summaries
+    from torchrl_gofar.reports.run_summaries import export_run_summaries
 
     ckpt = runs_root / "FetchReach/gofar/seed0/checkpoints"
     ckpt.mkdir()
@@ -517,7 +513,7 @@ def test_dataset_mismatch_warning(tmp_path):
 
 
 def test_summary_figure_bars_and_paper_markers(runs_root, tmp_path, monkeypatch):
-    from torchrl_gofar.training import report_plots
+    from torchrl_gofar.reports import plots as report_plots
 
     drawn = {}
     real = report_plots._figure
@@ -778,7 +774,7 @@ def test_cli_options_in_process(runs_root, tmp_path, capsys):
 
 
 def test_cli_embeds_the_report_between_the_documents_markers(runs_root, tmp_path, capsys):
-    from torchrl_gofar.training.report_embed import embed_report, embedded_block
+    from torchrl_gofar.reports.embed import embed_report, embedded_block
 
     main = _cli_main()
     doc = tmp_path / "results.md"
@@ -827,7 +823,7 @@ def test_cli_end_to_end(runs_root, tmp_path):
 
 
 def test_training_diagnostics_figure(tmp_path):
-    from torchrl_gofar.training.report import load_train_scalars, plot_training_diagnostics
+    from torchrl_gofar.reports.plots import load_train_scalars, plot_training_diagnostics
 
     final = {"discounted_return": 1.0, "final_distance": 0.1, "success_rate": 0.5}
     gofar = [
@@ -857,7 +853,7 @@ def test_one_evaluation_per_run_gets_readable_axes():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from torchrl_gofar.training.report_plots import readable_limits
+    from torchrl_gofar.reports.plots import readable_limits
 
     fig = Figure()
     FigureCanvasAgg(fig)

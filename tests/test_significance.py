@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from torchrl_gofar.training.significance import student_t_sf, welch_t_test
+from torchrl_gofar.reports.significance import student_t_sf, welch_t_test
 
 stats = pytest.importorskip("scipy.stats")
 

@@ -128,7 +128,7 @@ def test_finished_run_resumes_as_a_no_op_and_refuses_overwrite(cache, tmp_path):
 
 
 def test_label_names_the_run_in_reports_and_may_change_on_resume(cache, tmp_path):
-    from torchrl_gofar.training.runs import find_runs
+    from torchrl_gofar.reports.runs import find_runs
 
     cfg = tiny(cache, tmp_path / "runs" / "FetchReach" / "gofar" / "seed0", label="GoFAR (KL, x)")
     train(cfg, log=lambda *_: None)

@@ -29,7 +29,7 @@ from torchrl_gofar.data import (
     load_minari,
     load_ogbench_npz,
 )
-from torchrl_gofar.data.dataset_format import _hash_files, _metadata_digest
+from torchrl_gofar.data.dataset import _hash_files, _metadata_digest
 from torchrl_gofar.envs import registry
 from torchrl_gofar.envs.registry import register_task
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 _EXPORTS = {
     "collect": "collect",
-    "make_policy": "collect",
+    "make_policy": "shards",
     "FORMAT_VERSION": "dataset",
     "DatasetCorruptedError": "dataset",
     "DatasetError": "dataset",
@@ -26,19 +26,20 @@ _EXPORTS = {
     "GoalSpaceView": "goal_space",
     "goal_space_view": "goal_space",
     "EXPERT_TASKS": "experts",
-    "SCRIPTED_EXPERTS": "experts",
-    "FetchPickAndPlaceExpert": "experts",
-    "FetchPushExpert": "experts",
-    "FetchReachExpert": "experts",
-    "FetchSlideExpert": "expert_fetchslide",
-    "HandReachExpert": "expert_handreach",
-    "RandomPolicy": "experts",
-    "scripted_expert": "experts",
-    "RestrictedUnpickler": "importers",
-    "load_gofar_pickle": "importers",
-    "load_minari": "importers",
-    "load_ogbench_npz": "importers",
-    "save_gofar_pickle": "importers",
+    "SCRIPTED_EXPERTS": "experts.base",
+    "FetchPickAndPlaceExpert": "experts.fetch",
+    "FetchPushExpert": "experts.fetch",
+    "FetchReachExpert": "experts.fetch",
+    "FetchSlideExpert": "experts.fetch_slide",
+    "HandReachExpert": "experts.hand_reach",
+    "RandomPolicy": "experts.base",
+    "register_expert": "experts.base",
+    "scripted_expert": "experts.base",
+    "RestrictedUnpickler": "_safe_pickle",
+    "load_gofar_pickle": "import_gofar",
+    "load_minari": "import_minari",
+    "load_ogbench_npz": "import_ogbench",
+    "save_gofar_pickle": "import_gofar",
     "STRATEGIES": "relabel",
     "HindsightRelabel": "relabel",
 }
@@ -72,6 +73,7 @@ __all__ = [
     "load_ogbench_npz",
     "make_policy",
     "mix_datasets",
+    "register_expert",
     "save_gofar_pickle",
     "scripted_expert",
 ]
@@ -91,7 +93,8 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs
-    from torchrl_gofar.data.collect import collect, make_policy
+    from torchrl_gofar.data._safe_pickle import RestrictedUnpickler
+    from torchrl_gofar.data.collect import collect
     from torchrl_gofar.data.dataset import (
         FORMAT_VERSION,
         DatasetCorruptedError,
@@ -104,23 +107,23 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         check_finite,
         mix_datasets,
     )
-    from torchrl_gofar.data.expert_fetchslide import FetchSlideExpert
-    from torchrl_gofar.data.expert_handreach import HandReachExpert
-    from torchrl_gofar.data.experts import (
-        EXPERT_TASKS,
+    from torchrl_gofar.data.experts import EXPERT_TASKS
+    from torchrl_gofar.data.experts.base import (
         SCRIPTED_EXPERTS,
+        RandomPolicy,
+        register_expert,
+        scripted_expert,
+    )
+    from torchrl_gofar.data.experts.fetch import (
         FetchPickAndPlaceExpert,
         FetchPushExpert,
         FetchReachExpert,
-        RandomPolicy,
-        scripted_expert,
     )
+    from torchrl_gofar.data.experts.fetch_slide import FetchSlideExpert
+    from torchrl_gofar.data.experts.hand_reach import HandReachExpert
     from torchrl_gofar.data.goal_space import GoalSpaceView, goal_space_view
-    from torchrl_gofar.data.importers import (
-        RestrictedUnpickler,
-        load_gofar_pickle,
-        load_minari,
-        load_ogbench_npz,
-        save_gofar_pickle,
-    )
+    from torchrl_gofar.data.import_gofar import load_gofar_pickle, save_gofar_pickle
+    from torchrl_gofar.data.import_minari import load_minari
+    from torchrl_gofar.data.import_ogbench import load_ogbench_npz
     from torchrl_gofar.data.relabel import STRATEGIES, HindsightRelabel
+    from torchrl_gofar.data.shards import make_policy

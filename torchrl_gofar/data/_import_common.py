@@ -1,4 +1,4 @@
-"""Helpers shared by the importers of :mod:`torchrl_gofar.data.importers`.
+"""Helpers shared by the importers (``import_gofar``, ``import_minari``, ``import_ogbench``).
 
 - :func:`_file_sha256`: the SHA-256 of a source file, read in 8 MiB chunks,
   recorded in each imported dataset's ``metadata["source"]["sha256"]``.

@@ -21,7 +21,7 @@ budget of twice the file's size (+1 MiB): arrays are rebuilt only from bytes
 (or, for object arrays, a list) of exactly their declared size, with a dtype
 re-created from its plain description (never from a crafted dtype state), and
 ``numpy.ndarray`` itself cannot be called. Every refusal is a
-:class:`~torchrl_gofar.data.errors.DatasetError`; a forbidden global is a
+:class:`~torchrl_gofar.data.dataset.DatasetError`; a forbidden global is a
 ``pickle.UnpicklingError``.
 """
 
@@ -40,7 +40,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from torchrl_gofar.data.errors import DatasetError
+from torchrl_gofar.data.dataset import DatasetError
 
 __all__ = ["PICKLE_MAX_DEPTH", "RestrictedUnpickler"]
 

@@ -56,6 +56,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
+from torchrl_gofar.data.dataset import DatasetError, EpisodicDataset
 from torchrl_gofar.envs.registry import GoalTask, get_task, register_task
 
 __all__ = ["GoalSpaceView", "goal_space_task", "goal_space_view"]
@@ -133,8 +134,6 @@ def goal_space_view(dataset, k: int = 5, *, scale: Tensor | float | None = None)
         ``dataset`` (rows ``t > L - k`` of an episode all aim at its last
         achieved goal).
     """
-    from torchrl_gofar.data.dataset import DatasetError, EpisodicDataset
-
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
         raise ValueError(f"k must be a positive integer, got {k!r}.")
     if dataset.task is None:

@@ -3,12 +3,12 @@
 - :func:`load_gofar_pickle` / :func:`save_gofar_pickle`: a pickled dict
   ``'o' [N, T+1, obs]``, ``'ag' [N, T+1, goal]``, ``'g' [N, T, goal]``,
   ``'u' [N, T, act]`` to and from :class:`EpisodicDataset`.
-- :class:`RestrictedUnpickler` (from :mod:`~torchrl_gofar.data._safe_pickle`):
-  the unpickler that reads it, rebuilding only numpy arrays and plain
-  containers; declared lengths, nesting depth and the sizes asked of its
-  constructors are checked before anything is built.
+- the file is read by :class:`~torchrl_gofar.data._safe_pickle.RestrictedUnpickler`,
+  which rebuilds only numpy arrays and plain containers; declared lengths,
+  nesting depth and the sizes asked of its constructors are checked before
+  anything is built.
 
-Re-exported by :mod:`torchrl_gofar.data.importers`.
+Its public names are importable from :mod:`torchrl_gofar.data`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from torchrl_gofar.data.dataset import (
 )
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
-__all__ = ["RestrictedUnpickler", "load_gofar_pickle", "save_gofar_pickle"]
+__all__ = ["load_gofar_pickle", "save_gofar_pickle"]
 
 
 def _check_pickle_lengths(path: Path, data: bytes) -> None:

@@ -7,7 +7,7 @@ refused), then read with the ``minari`` package when it is installed (extra
 ``minari``) or with the ``h5py`` fallback (:data:`MINARI_READERS`); both are
 imported lazily.
 
-Re-exported by :mod:`torchrl_gofar.data.importers`.
+Its public names are importable from :mod:`torchrl_gofar.data`.
 """
 
 from __future__ import annotations

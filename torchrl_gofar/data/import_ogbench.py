@@ -6,7 +6,7 @@ a memory budget and the task before anything is read; the arrays are then
 parsed by ``ogbench.utils.load_dataset`` (imported lazily), in OGBench's state
 layout or, with ``next_observations``, as one transition per row.
 
-Re-exported by :mod:`torchrl_gofar.data.importers`.
+Its public names are importable from :mod:`torchrl_gofar.data`.
 """
 
 from __future__ import annotations

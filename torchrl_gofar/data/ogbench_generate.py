@@ -65,27 +65,17 @@ import torch
 
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar.data.dataset import DatasetError, EpisodicDataset
-
-# The oracle rollout lives in ogbench_rollout; all its names stay importable from here.
-from torchrl_gofar.data.ogbench_rollout import (  # noqa: F401
-    _BAR_EVERY,
+from torchrl_gofar.data.ogbench_rollout import (
     _GRIPPER_ALWAYS_CLOSED,
-    _HEALTH_MARGIN,
     _KINDS,
-    _MAX_ATTEMPTS,
     _NOISE_SMOOTHING,
     _ORACLES,
     _SEGMENT_DT,
     _env_kwargs,
-    _episode_seeds,
     _generate_chunk,
-    _GlobalNumpyRandom,
-    _healthy,
-    _make_data_collection_env,
-    _make_oracles,
-    _run_episode,
     _spec,
 )
+from torchrl_gofar.envs.ogbench_tasks import achieved_goal_from_observation
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
 __all__ = [
@@ -327,8 +317,6 @@ def npz_achieved_goal_fn(task: str | GoalTask) -> Callable[[np.ndarray], np.ndar
     Maps observations ``[K, obs_dim]`` to achieved goals with
     :func:`~torchrl_gofar.envs.ogbench_tasks.achieved_goal_from_observation`.
     """
-    from torchrl_gofar.envs.ogbench_tasks import achieved_goal_from_observation
-
     task = get_task(task)
     _spec(task)
 

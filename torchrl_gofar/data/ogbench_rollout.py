@@ -5,8 +5,8 @@ The engine of :func:`~torchrl_gofar.data.ogbench_generate.generate_ogbench_datas
 types and the seeding): which oracle class drives each sub-task kind, how
 OGBench's raw env is built, one seeded episode (:func:`_run_episode`, discarded
 when the simulation goes unhealthy) and a chunk of episodes with their retries
-(:func:`_generate_chunk`, the unit of work of a worker process). Every name is
-re-exported by :mod:`torchrl_gofar.data.ogbench_generate`.
+(:func:`_generate_chunk`, the unit of work of a worker process). Importing it
+imports no simulator (OGBench is imported when an episode is rolled out).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchrl_gofar.envs.ogbench_tasks import _SPECS, _import_class
 from torchrl_gofar.envs.registry import GoalTask, get_task
 
 __all__: list[str] = []
@@ -59,8 +60,6 @@ _GRIPPER_ALWAYS_CLOSED = {"OGBench-puzzle-3x3": True, "OGBench-scene": False}
 
 
 def _spec(task: GoalTask):
-    from torchrl_gofar.envs.ogbench_tasks import _SPECS
-
     try:
         return _SPECS[task.name]
     except KeyError:
@@ -106,8 +105,6 @@ def _make_data_collection_env(task: GoalTask):
     The class and its kwargs come from OGBench's gymnasium registration; no
     TimeLimit or other wrapper is applied (episode lengths are ours).
     """
-    from torchrl_gofar.envs.ogbench_tasks import _import_class
-
     return _import_class(_spec(task).class_path)(**_env_kwargs(task))
 
 
@@ -242,8 +239,6 @@ def _generate_chunk(
 ) -> list[dict[str, Any]]:
     """Generate ``episodes`` (a list of ``(episode index, length)``) in this process."""
     import ogbench  # noqa: F401  (registers the OGBench tasks' gymnasium ids)
-
-    import torchrl_gofar.envs  # noqa: F401  (registers the tasks)
 
     torch.set_num_threads(1)
     task = get_task(task_name)

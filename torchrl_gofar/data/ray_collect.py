@@ -1,12 +1,14 @@
 """Collection shards as Ray tasks: :func:`~torchrl_gofar.data.collect` with ``backend="ray"``.
 
 Each shard is one task (one CPU) that rolls out its episodes with the same
-per-shard seeds as the local process pool and *returns* them; the driver
+per-shard seeds as the local process pool (the same
+:func:`~torchrl_gofar.data.shards._collect_shard`) and *returns* them; the driver
 writes the shard file (atomically, in the same work directory), so workers
 need no filesystem shared with the driver and the dataset, resumption and
 checksum are exactly the local backend's. A task whose worker dies (killed,
 out of memory, node lost) is retried up to ``max_retries`` times by Ray; a
-Python exception inside a task is not retried (it would fail again).
+Python exception inside a task is not retried (it would fail again). Ray
+itself is imported only when a collection runs here (:func:`~torchrl_gofar._ray.init_ray`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import torch
 
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar._ray import claim_kill, init_ray, kill_once_marker
+from torchrl_gofar.data.shards import _collect_shard
 
 __all__ = ["collect_shards_on_ray"]
 
@@ -29,8 +32,6 @@ def _shard_records(
     task: str, policy: Any, seed: int, shard: int, episodes: int, kill_marker: str | None
 ) -> list[dict[str, torch.Tensor]]:
     """Ray task: the shard's episodes, rolled out exactly as the local workers do."""
-    from torchrl_gofar.data.collect import _collect_shard
-
     if claim_kill(kill_marker):
         os._exit(1)  # test hook: this worker dies once, before doing anything
     with tempfile.TemporaryDirectory(prefix="shard_") as tmp:

@@ -37,22 +37,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor
+from torchrl.data import ReplayBuffer, TensorStorage
 from torchrl.envs.transforms import Transform
+
+from torchrl_gofar.envs.registry import GoalTask, get_task
 
 # goal sources in the order of the mixture probabilities (``goal_source`` indexes it;
 # new ones are appended): the contract with the losses, in the bottom layer
 from torchrl_gofar.goal_sources import STRATEGIES
-
-if TYPE_CHECKING:
-    from torchrl.data import ReplayBuffer, TensorStorage
-
-    from torchrl_gofar.envs.registry import GoalTask
 
 __all__ = ["HindsightRelabel", "STRATEGIES"]
 
@@ -246,8 +244,6 @@ class HindsightRelabel(Transform):
         numbers (e.g. the GPU the replay buffer's storage lives on); the
         dataset's device by default.
         """
-        from torchrl_gofar.envs.registry import get_task
-
         task = get_task(task if task is not None else dataset.task)
         data = dataset.data
         start = dataset.episode_start
@@ -291,10 +287,6 @@ class HindsightRelabel(Transform):
         reads the ``episode`` / ``step`` columns once (one host sync, here
         only). Raises ``ValueError`` for an empty storage or another layout.
         """
-        from torchrl.data import TensorStorage
-
-        from torchrl_gofar.envs.registry import get_task
-
         storage = getattr(buffer, "storage", buffer)
         if not isinstance(storage, TensorStorage):
             raise ValueError(

@@ -6,9 +6,12 @@ task; ``get_task(name)`` gives its sizes and its vectorised ``reward_fn`` /
 simulators themselves are imported only when an env is built.
 """
 
+# imported for their side effect: each task module registers its tasks (and
+# fetch_variants its name resolver) in the registry, which imports none of them
 from torchrl_gofar.envs import (  # noqa: F401
     dclaw,
     dm_control_tasks,
+    fetch_variants,
     gym_robotics,
     ogbench_tasks,
     point_mass,

@@ -41,7 +41,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
 from torchrl_gofar.envs.common import _numpy_order_square_sum
-from torchrl_gofar.envs.registry import GoalTask, register_task
+from torchrl_gofar.envs.registry import GoalTask, get_task, make_env, register_task
 
 __all__ = [
     "BRING_BALL_MAX_STEPS",
@@ -503,8 +503,6 @@ def measure_success(
     ``any`` (at some step), ``initial`` (already at reset) and ``final_distance``
     (mean ``distance_fn`` at the last step).
     """
-    from torchrl_gofar.envs.registry import get_task, make_env
-
     task = get_task(task)
     env = make_env(task, **kwargs)
     final = anyhit = initial = dist = 0.0

@@ -23,7 +23,9 @@ here, applied as gymnasium wrappers inside the env, so every tool (``collect``,
   coefficients by their maximum, and the table's are MuJoCo's defaults, so
   ``f > 1`` makes pushing harder while ``f < 1`` changes nothing on the table.
 
-:func:`fetch_variant` registers such a variant under its own name::
+:func:`fetch_variant` registers such a variant under its own name, and
+importing this module lets :func:`~torchrl_gofar.envs.get_task` register one
+from its name on first use (:func:`variant_from_name`)::
 
     >>> from torchrl_gofar.envs.fetch_variants import fetch_variant
     >>> task = fetch_variant("FetchPush", goal_radius=0.1)
@@ -38,7 +40,8 @@ from functools import partial
 
 import numpy as np
 
-from torchrl_gofar.envs.registry import GoalTask, get_task, register_task
+from torchrl_gofar.envs.gym_robotics import SPECS, make_gym_robotics_env
+from torchrl_gofar.envs.registry import GoalTask, get_task, register_resolver, register_task
 
 __all__ = [
     "OBJECT_TASKS",
@@ -228,15 +231,25 @@ def fetch_variant(
             _positive(options[key], key)
     name = name or variant_name(base, **options)
     parent = get_task(base)
-    from torchrl_gofar.envs.gym_robotics import SPECS, make_gym_robotics_env
-
     described = ", ".join(f"{k}={v}" for k, v in options.items() if v is not None) or "none"
     # the parent's sizes, goal functions and horizon; only the simulator differs
     task = replace(
         parent,
         name=name,
-        make=partial(make_gym_robotics_env, SPECS[base][0], variant=options),
+        make=partial(
+            make_gym_robotics_env, SPECS[base][0], wrap=partial(wrap_fetch_variant, **options)
+        ),
         notes=f"{base} with {described} (torchrl_gofar.envs.fetch_variants). {parent.notes}",
         tags=(*parent.tags, "variant"),
     )
     return register_task(task, overwrite=True)
+
+
+def _resolve_variant_name(name: str) -> GoalTask | None:
+    """:func:`variant_from_name` for a ``Base[options]`` name, else ``None`` (``get_task``'s resolver)."""
+    if isinstance(name, str) and name.endswith("]") and "[" in name:
+        return variant_from_name(name)
+    return None
+
+
+register_resolver(_resolve_variant_name)

@@ -32,7 +32,7 @@ Other backends may add their own entries.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from functools import partial
 from typing import Any
 
@@ -104,7 +104,7 @@ def make_gym_robotics_env(
     *,
     seed: int | None = None,
     device: torch.device | str = "cpu",
-    variant: Mapping[str, Any] | None = None,
+    wrap: Callable[[Any], Any] | None = None,
     **kwargs,
 ) -> EnvBase:
     """Build one TorchRL env of a gymnasium-robotics goal env.
@@ -114,18 +114,17 @@ def make_gym_robotics_env(
         seed: if given, the env is seeded (``env.set_seed(seed)``, which resets
             the simulator with that seed).
         device: device of the returned tensordicts.
-        variant: options of :func:`~torchrl_gofar.envs.fetch_variants.wrap_fetch_variant`
-            (``goal_radius``, ``action_scale``, ``object_friction``).
+        wrap: ``wrap(gym_env) -> gym_env``, applied to the gymnasium env before
+            the TorchRL wrapping (the Fetch variants'
+            :func:`~torchrl_gofar.envs.fetch_variants.wrap_fetch_variant`).
         **kwargs: forwarded to ``gymnasium.make`` (e.g. ``max_episode_steps``,
             ``render_mode="rgb_array"``, ``width``, ``height``).
     """
     from torchrl.envs import GymWrapper
 
     gym_env = make_raw_env(env_id, **kwargs)
-    if variant:
-        from torchrl_gofar.envs.fetch_variants import wrap_fetch_variant
-
-        gym_env = wrap_fetch_variant(gym_env, **variant)
+    if wrap is not None:
+        gym_env = wrap(gym_env)
     gym_env = _float32_observations(gym_env)
     env = GymWrapper(gym_env, device=device)
     env.set_info_dict_reader(SuccessInfoReader())

@@ -30,6 +30,7 @@ __all__ = [
     "available_tasks",
     "get_task",
     "make_env",
+    "register_resolver",
     "register_task",
     "unregister_task",
 ]
@@ -78,6 +79,9 @@ class GoalTask:
 
 
 _TASKS: dict[str, GoalTask] = {}
+#: ``resolve(name) -> GoalTask | None`` for names not registered (yet), tried in order;
+#: a task family adds one, so that the registry imports none of the tasks
+_RESOLVERS: list[Callable[[str], GoalTask | None]] = []
 
 
 def register_task(task: GoalTask, *, overwrite: bool = False) -> GoalTask:
@@ -86,6 +90,21 @@ def register_task(task: GoalTask, *, overwrite: bool = False) -> GoalTask:
         raise ValueError(f"A task named {task.name!r} is already registered.")
     _TASKS[task.name] = task
     return task
+
+
+def register_resolver(
+    resolve: Callable[[str], GoalTask | None],
+) -> Callable[[str], GoalTask | None]:
+    """Let :func:`get_task` build a task from a name that is not registered.
+
+    ``resolve(name)`` registers and returns the task the name describes, or
+    returns ``None`` for a name it does not know (the next resolver is tried);
+    it may raise ``ValueError`` for a malformed name of its own family. The
+    Fetch variants (:mod:`torchrl_gofar.envs.fetch_variants`) add one, so that
+    worker processes and configs can name variants directly.
+    """
+    _RESOLVERS.append(resolve)
+    return resolve
 
 
 def unregister_task(name: str) -> GoalTask | None:
@@ -101,19 +120,20 @@ def available_tasks() -> list[str]:
 def get_task(name: str | GoalTask) -> GoalTask:
     """Look a task up by name; unknown names list the valid ones.
 
-    A Fetch variant name such as ``"FetchPush[goal_radius=0-0.1]"``
-    (:func:`~torchrl_gofar.envs.fetch_variants.fetch_variant`) is registered on
-    first use, so worker processes and configs can name variants directly.
+    A name that a resolver (:func:`register_resolver`) understands, such as
+    the Fetch variant name ``"FetchPush[goal_radius=0-0.1]"``
+    (:func:`~torchrl_gofar.envs.fetch_variants.fetch_variant`), is registered
+    on first use.
     """
     if isinstance(name, GoalTask):
         return name
     try:
         return _TASKS[name]
     except KeyError:
-        if isinstance(name, str) and name.endswith("]") and "[" in name:
-            from torchrl_gofar.envs.fetch_variants import variant_from_name
-
-            return variant_from_name(name)
+        for resolve in _RESOLVERS:
+            task = resolve(name)
+            if task is not None:
+                return task
         lowered = {k.lower(): k for k in _TASKS}
         hint = f" Did you mean {lowered[name.lower()]!r}?" if name.lower() in lowered else ""
         raise ValueError(

@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchrl_gofar.envs.registry import get_task, make_env
+
 __all__ = ["gl_backend", "probe_backend", "render_episodes", "rendering_available"]
 
 #: backends tried, in order, when ``MUJOCO_GL`` is not set.
@@ -209,8 +211,6 @@ def render_episodes(
             rendered, or the format's writer is missing.
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
-
-    from torchrl_gofar.envs.registry import get_task, make_env
 
     path = Path(path)
     if path.suffix.lower() not in (".gif", ".mp4"):

@@ -108,7 +108,9 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
             ``{"current": 0.5, "future": 0.25, "random": 0.25}``). Defaults
             to ``True``; the paper switches it off for Push, PickAndPlace and
             Slide. With ``False`` random-goal rows are ordinary TD rows.
-        chain_target (str): ``"next_q"`` (default): the chained target is the
+        chain_target (str): ``"public"`` (default, the recipe's ``algorithm=am``
+            default: ``configs/algorithm/am.yaml``, see ``tests/test_defaults.py``;
+            described last) or ``"next_q"``: the chained target is the
             clamped target-network estimate :math:`\bar Q(s', \bar\pi(s', g), g)`
             (the reward and discount of the unreached random goal are not
             used); ``"td"``: the ordinary TD target on the random goal;
@@ -249,7 +251,7 @@ class ActionableModelLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, Loss
         conservative_coeff: float = 1.0,
         subtract_data_q: bool = False,
         goal_chaining: bool = True,
-        chain_target: str = "next_q",
+        chain_target: str = "public",
         target_bounds: tuple[float | None, float | None] | str | None = "auto",
         delay_actor: bool = True,
         delay_qvalue: bool = True,

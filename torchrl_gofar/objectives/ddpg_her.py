@@ -5,7 +5,7 @@ DDPG trained on the offline dataset with hindsight relabeling. Nothing is
 re-implemented here: :func:`make_ddpg_her_loss` configures
 :class:`HERDDPGLoss` (a :class:`~torchrl.objectives.DDPGLoss` whose TD(0)
 target is clamped by :class:`ClampedTD0Estimator`; the online trainer of
-:mod:`torchrl_gofar.online_her` uses the same loss). Relabeling is not the
+:mod:`torchrl_gofar.online` uses the same loss). Relabeling is not the
 loss's business: the HER ratio (0.5 for the paper's DDPG column) is set on the
 :class:`~torchrl_gofar.data.HindsightRelabel` transform of the replay buffer.
 See ``docs/baselines/ddpg_her.md``.
@@ -210,7 +210,7 @@ def make_ddpg_her_loss(
 ) -> HERDDPGLoss:
     r"""Goal-conditioned DDPG for offline data (the GoFAR paper's DDPG baseline).
 
-    Returns a :class:`~torchrl_gofar.online_her.HERDDPGLoss`, i.e. TorchRL's
+    Returns a :class:`HERDDPGLoss`, i.e. TorchRL's
     :class:`~torchrl.objectives.DDPGLoss` with
 
     * ``loss_value`` :math:`= \mathbb{E}[(Q(s, a, g) - [r + \gamma \bar Q(s', \bar\pi(s', g), g)])^2]`,

@@ -24,39 +24,29 @@ objective (``log(1 - c)`` on data, ``log c`` on samples of ``p``) and the
 public implementation both use the convention above, and so does this module
 (see ``docs/discriminator.md``).
 
-This module holds the loss and re-exports the rest: the plain-tensor math
-(:mod:`~torchrl_gofar.objectives.discriminator_math`), the default network
-(:mod:`~torchrl_gofar.objectives.discriminator_network`) and the reward module
-(:mod:`~torchrl_gofar.objectives.discriminator_reward`).
+This module holds the whole discriminator: its math on plain tensors (the
+classification loss, the gradient penalty, and the input gradient of an MLP
+written out by the chain rule, :func:`mlp_logits_and_input_gradient`, which
+makes the penalty first-order: no double backward, so the whole discriminator
+step compiles and batches under ``torch.vmap``), the default network and the
+calling convention of any discriminator (:func:`make_goal_discriminator`), the
+reward module (:class:`GoalDiscriminatorReward`) and the loss
+(:class:`GoalDiscriminatorLoss`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule, dispatch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor, nn
 from torchrl.modules import MLP
 from torchrl.objectives.common import LossModule
-
-from torchrl_gofar.objectives.discriminator_math import (
-    _inside_functorch,
-    discriminator_bce,
-    gradient_penalty,
-    mlp_layers,
-    mlp_logits_and_input_gradient,
-)
-from torchrl_gofar.objectives.discriminator_network import (
-    _discriminator_input_keys,
-    _discriminator_logits,
-    _flat_goal_pairs,
-    _missing_key_error,
-    make_goal_discriminator,
-)
-from torchrl_gofar.objectives.discriminator_reward import GoalDiscriminatorReward
 
 __all__ = [
     "GoalDiscriminatorLoss",
@@ -64,7 +54,413 @@ __all__ = [
     "discriminator_bce",
     "gradient_penalty",
     "make_goal_discriminator",
+    "mlp_layers",
+    "mlp_logits_and_input_gradient",
 ]
+
+
+# --------------------------------------------------------------------------- math on plain tensors
+
+_ACTIVATIONS = (nn.Tanh, nn.ReLU)
+
+
+def discriminator_bce(logits_positive: Tensor, logits_negative: Tensor) -> Tensor:
+    """Per-pair ``-log c(g, g) - log(1 - c(ag, g))`` from the logits (numerically stable).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gofar.objectives.discriminator import discriminator_bce
+        >>> discriminator_bce(torch.zeros(2), torch.zeros(2))  # 2 log 2 per pair
+        tensor([1.3863, 1.3863])
+    """
+    return F.binary_cross_entropy_with_logits(
+        logits_positive, torch.ones_like(logits_positive), reduction="none"
+    ) + F.binary_cross_entropy_with_logits(
+        logits_negative, torch.zeros_like(logits_negative), reduction="none"
+    )
+
+
+def _inside_functorch() -> bool:
+    """Whether this runs inside a torch.func transform (e.g. StackedLoss's vmap)."""
+    return torch._C._functorch.peek_interpreter_stack() is not None
+
+
+def gradient_penalty(input_grad: Tensor, target: float = 1.0) -> Tensor:
+    """Per-pair ``(||grad|| - target)^2`` (``||grad||^2`` for target 0) of ``[..., d]`` gradients.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gofar.objectives.discriminator import gradient_penalty
+        >>> grad = torch.tensor([[3.0, 4.0]])
+        >>> gradient_penalty(grad), gradient_penalty(grad, target=0.0)
+        (tensor([16.]), tensor([25.]))
+    """
+    if target == 0.0:
+        return input_grad.pow(2).sum(-1)
+    return (torch.linalg.vector_norm(input_grad, dim=-1) - target).pow(2)
+
+
+def mlp_layers(module: nn.Module) -> list[nn.Module] | None:
+    """``module``'s leaf layers if it is an MLP ``Linear -> act -> ... -> Linear(out=1)``.
+
+    ``act`` is one of ``Tanh`` / ``ReLU``, the same throughout (TorchRL's
+    :class:`~torchrl.modules.MLP` and :func:`make_goal_discriminator` build
+    these); ``None`` for anything else, whose input gradient then comes from
+    autograd.
+    """
+    leaves = [m for m in module.modules() if not list(m.children())]
+    if not leaves or not isinstance(leaves[-1], nn.Linear) or leaves[-1].out_features != 1:
+        return None
+    acts = {type(m) for m in leaves[1::2]}
+    if len(acts) > 1 or not acts <= set(_ACTIVATIONS):
+        return None
+    if not all(isinstance(m, nn.Linear) for m in leaves[0::2]) or len(leaves) % 2 == 0:
+        return None
+    return leaves
+
+
+def mlp_logits_and_input_gradient(
+    layers: Sequence[nn.Module], x: Tensor, grad_rows: slice
+) -> tuple[Tensor, Tensor]:
+    """``(mlp(x), d mlp(x)[rows] / d x[rows])`` for a scalar-output MLP given as its layers.
+
+    The input gradient is the chain rule as ordinary ops (``W_L`` back through
+    each layer's activation derivative), so it is differentiable in the
+    weights by first-order autograd. Rows are dim 0 of ``x`` (``[B, in]``).
+    The layers' current ``weight`` / ``bias`` are read, so inside a TorchRL
+    ``params.to_module(...)`` block they are the loss's functional parameters.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_gofar.objectives.discriminator import (
+        ...     mlp_layers, mlp_logits_and_input_gradient)
+        >>> mlp = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 1))
+        >>> x = torch.randn(6, 4)
+        >>> out, grad = mlp_logits_and_input_gradient(mlp_layers(mlp), x, slice(2, 6))
+        >>> xi = x[2:].requires_grad_()
+        >>> torch.allclose(grad, torch.autograd.grad(mlp(xi).sum(), xi)[0], atol=1e-6)
+        True
+    """
+    derivatives = []
+    h = x
+    for linear, act in zip(layers[0:-1:2], layers[1::2], strict=True):
+        z = F.linear(h, linear.weight, linear.bias)
+        if isinstance(act, nn.Tanh):
+            h = torch.tanh(z)
+            rows = h[grad_rows]
+            derivatives.append(1 - rows * rows)
+        else:
+            h = torch.relu(z)
+            derivatives.append((z[grad_rows] > 0).to(h.dtype))
+    last = layers[-1]
+    out = F.linear(h, last.weight, last.bias)
+    n = len(range(*grad_rows.indices(x.shape[0])))
+    grad = last.weight.to(out.dtype).expand(n, last.weight.shape[-1])
+    for linear, deriv in zip(reversed(layers[0:-1:2]), reversed(derivatives), strict=True):
+        grad = (grad * deriv) @ linear.weight.to(grad.dtype)
+    return out, grad
+
+
+# --------------------------------------------------------------------------- the network
+
+
+def _discriminator_input_keys(
+    discriminator: TensorDictModuleBase,
+    achieved_goal_key: NestedKey,
+    desired_goal_key: NestedKey,
+) -> tuple[NestedKey, NestedKey]:
+    """The discriminator's (achieved-goal slot, goal slot) input keys.
+
+    If the discriminator reads exactly the two data keys, they are matched by
+    name; otherwise its ``in_keys`` are taken in order (achieved goal, goal).
+    """
+    in_keys = [unravel_key(key) for key in discriminator.in_keys]
+    if len(in_keys) != 2:
+        raise ValueError(
+            "The goal discriminator must read exactly two entries, ordered "
+            f"(achieved goal, goal); got in_keys={list(discriminator.in_keys)}."
+        )
+    achieved_goal_key = unravel_key(achieved_goal_key)
+    desired_goal_key = unravel_key(desired_goal_key)
+    if achieved_goal_key != desired_goal_key and set(in_keys) == {
+        achieved_goal_key,
+        desired_goal_key,
+    }:
+        return achieved_goal_key, desired_goal_key
+    return in_keys[0], in_keys[1]
+
+
+def _flat_goal_pairs(
+    achieved_goal: Tensor, goal: Tensor, normalizer: nn.Module | None
+) -> tuple[Tensor, Tensor, torch.Size]:
+    """``[*batch, goal_dim]`` pairs as ``[n, goal_dim]`` (normalised if given), and ``batch``.
+
+    The loss and the reward module read their two inputs the same way.
+    """
+    if achieved_goal.shape != goal.shape:
+        raise ValueError(
+            "The achieved goal and the goal must have the same shape "
+            f"[*batch, goal_dim]; got {tuple(achieved_goal.shape)} and {tuple(goal.shape)}."
+        )
+    batch_shape, goal_dim = achieved_goal.shape[:-1], achieved_goal.shape[-1]
+    achieved_goal = achieved_goal.reshape(-1, goal_dim)
+    goal = goal.reshape(-1, goal_dim)
+    if normalizer is not None:
+        achieved_goal, goal = normalizer(achieved_goal), normalizer(goal)
+    return achieved_goal, goal, batch_shape
+
+
+def _missing_key_error(owner: str, key: NestedKey, name: str, hint: str, td: TensorDictBase):
+    present = sorted((str(k) for k in td.keys(True, True)), key=str)
+    return KeyError(
+        f"{owner}: the input tensordict has no entry {key!r} (the {name!r} key). "
+        f"Entries present: {present}. {hint}"
+    )
+
+
+def _discriminator_logits(
+    discriminator: TensorDictModuleBase,
+    inputs: TensorDictBase,
+    logits_key: NestedKey,
+    numel: int,
+    hint: str,
+) -> Tensor:
+    """Runs the discriminator and returns its logits as a flat [numel] tensor."""
+    out = discriminator(inputs)
+    logits = out.get(logits_key, None)
+    if logits is None:
+        raise KeyError(
+            f"The goal discriminator did not write {logits_key!r}; its out_keys are "
+            f"{list(discriminator.out_keys)}. {hint}"
+        )
+    if logits.numel() != numel:
+        raise ValueError(
+            "The goal discriminator must output one logit per (achieved goal, goal) "
+            f"pair: expected {numel} values, got a tensor of shape {tuple(logits.shape)}."
+        )
+    return logits.reshape(numel)
+
+
+def make_goal_discriminator(
+    goal_dim: int,
+    hidden: Sequence[int] = (256, 256, 256),
+    activation: type[nn.Module] = nn.Tanh,
+    *,
+    achieved_goal_key: NestedKey = "achieved_goal",
+    desired_goal_key: NestedKey = "desired_goal",
+    logits_key: NestedKey = "logits",
+    device: torch.device | str | None = None,
+) -> TensorDictModule:
+    """Builds the default GoFAR goal discriminator.
+
+    An MLP over the concatenated pair ``[achieved_goal, goal]`` (``2 *
+    goal_dim`` inputs) with one scalar output, the logit. The defaults, three
+    hidden layers of 256 units with Tanh, follow the public GoFAR code (the
+    paper's Table 3 lists 2 layers with ReLU; see ``docs/discriminator.md``).
+
+    Args:
+        goal_dim (int): dimension of the goal space.
+        hidden (sequence of int, optional): hidden layer widths; an empty
+            sequence gives a linear discriminator. Defaults to
+            ``(256, 256, 256)``.
+        activation (nn.Module class, optional): hidden activation. Defaults
+            to :class:`torch.nn.Tanh`.
+
+    Keyword Args:
+        achieved_goal_key (NestedKey, optional): first input entry.
+            Defaults to ``"achieved_goal"``.
+        desired_goal_key (NestedKey, optional): second input entry.
+            Defaults to ``"desired_goal"``.
+        logits_key (NestedKey, optional): output entry. Defaults to
+            ``"logits"``.
+        device (torch.device, optional): device of the parameters.
+
+    Returns:
+        a :class:`~tensordict.nn.TensorDictModule` with
+        ``in_keys=[achieved_goal_key, desired_goal_key]`` and
+        ``out_keys=[logits_key]`` writing ``[*batch, 1]`` logits.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_gofar.objectives.discriminator import make_goal_discriminator
+        >>> discriminator = make_goal_discriminator(goal_dim=3)
+        >>> td = TensorDict(
+        ...     {"achieved_goal": torch.randn(5, 3), "desired_goal": torch.randn(5, 3)}, [5])
+        >>> discriminator(td)["logits"].shape
+        torch.Size([5, 1])
+    """
+    if goal_dim <= 0:
+        raise ValueError(f"goal_dim must be positive, got {goal_dim}.")
+    net = MLP(
+        in_features=2 * goal_dim,
+        out_features=1,
+        num_cells=list(hidden),
+        activation_class=activation,
+        device=device,
+    )
+    return TensorDictModule(
+        net,
+        in_keys=[achieved_goal_key, desired_goal_key],
+        out_keys=[logits_key],
+    )
+
+
+# --------------------------------------------------------------------------- the reward
+
+
+class GoalDiscriminatorReward(TensorDictModuleBase):
+    r"""Writes the GoFAR discriminator reward :math:`R(s; g)` into a tensordict.
+
+    The reward is the discriminator's logit for the pair (achieved goal,
+    goal), :math:`R(s; g) = \log p(s; g) / d^O(s; g)`, computed under
+    :func:`torch.no_grad`. It is written with a trailing singleton dimension
+    (``[*batch, 1]``), TorchRL's reward convention.
+
+    It can be used
+
+    * directly: ``reward_module(tensordict)`` (modifies and returns it);
+    * inside a :class:`~tensordict.nn.TensorDictSequential`;
+    * as a replay-buffer transform: ``rb.append_transform(reward_module)``,
+      which relabels every sampled batch with the current discriminator.
+
+    The discriminator is shared, not copied: once the
+    :class:`GoalDiscriminatorLoss` built on the same module updates its
+    parameters, the reward follows. Calling ``.train()`` / ``.eval()`` on this
+    module (``rb.append_transform`` calls ``.eval()``) does **not** change the
+    mode of the shared discriminator; set it on the discriminator itself.
+
+    Args:
+        discriminator (TensorDictModule): the goal discriminator (see
+            :func:`make_goal_discriminator` and :class:`GoalDiscriminatorLoss`
+            for the key conventions).
+
+    Keyword Args:
+        achieved_goal_key (NestedKey, optional): entry holding the achieved
+            goal. Defaults to ``"achieved_goal"``, the current state's, which
+            is ``R(s_t; g)`` of Algorithm 2 and what the public code uses. Pass
+            ``("next", "achieved_goal")`` to score the next state instead.
+        desired_goal_key (NestedKey, optional): entry holding the goal.
+            Defaults to ``"desired_goal"``.
+        reward_key (NestedKey, optional): where the reward is written.
+            Defaults to ``("next", "reward")`` (an existing entry is
+            overwritten).
+        logits_key (NestedKey, optional): the discriminator's output entry.
+            Defaults to its only out_key, or ``"logits"`` if it has several.
+        clip (float or (float | None, float | None), optional): bounds applied
+            to the reward; a float ``c`` means ``(-c, c)``. Defaults to
+            ``None`` (no clipping).
+        input_normalizer (nn.Module, optional): applied to both inputs before
+            the discriminator; must be the one given to
+            :class:`GoalDiscriminatorLoss`. Defaults to ``None``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+        >>> from torchrl_gofar.objectives.discriminator import (
+        ...     GoalDiscriminatorReward, make_goal_discriminator)
+        >>> discriminator = make_goal_discriminator(goal_dim=3)
+        >>> reward = GoalDiscriminatorReward(discriminator)
+        >>> data = TensorDict(
+        ...     {"achieved_goal": torch.randn(10, 3), "desired_goal": torch.randn(10, 3)},
+        ...     batch_size=[10],
+        ... )
+        >>> reward(data)["next", "reward"].shape
+        torch.Size([10, 1])
+        >>> rb = ReplayBuffer(storage=LazyTensorStorage(10), batch_size=4)
+        >>> _ = rb.append_transform(reward)
+        >>> _ = rb.extend(data.exclude("next"))
+        >>> rb.sample()["next", "reward"].shape
+        torch.Size([4, 1])
+    """
+
+    def __init__(
+        self,
+        discriminator: TensorDictModuleBase,
+        *,
+        achieved_goal_key: NestedKey = "achieved_goal",
+        desired_goal_key: NestedKey = "desired_goal",
+        reward_key: NestedKey = ("next", "reward"),
+        logits_key: NestedKey | None = None,
+        clip: float | tuple[float | None, float | None] | None = None,
+        input_normalizer: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        self.input_normalizer = input_normalizer
+        if len(discriminator.in_keys) != 2:
+            raise ValueError(
+                "The goal discriminator must read exactly two entries, ordered "
+                f"(achieved goal, goal); got in_keys={list(discriminator.in_keys)}."
+            )
+        self.discriminator = discriminator
+        self.achieved_goal_key = unravel_key(achieved_goal_key)
+        self.desired_goal_key = unravel_key(desired_goal_key)
+        self.reward_key = unravel_key(reward_key)
+        if logits_key is None:
+            out_keys = list(discriminator.out_keys)
+            logits_key = out_keys[0] if len(out_keys) == 1 else "logits"
+        self.logits_key = unravel_key(logits_key)
+        if clip is None:
+            self.clip = None
+        elif isinstance(clip, (int, float)):
+            if clip < 0:
+                raise ValueError(f"A scalar clip must be non-negative, got {clip}.")
+            self.clip = (-float(clip), float(clip))
+        else:
+            low, high = clip
+            if low is not None and high is not None and low > high:
+                raise ValueError(f"clip bounds must satisfy low <= high, got {clip}.")
+            self.clip = (low, high)
+        self.in_keys = [self.achieved_goal_key, self.desired_goal_key]
+        self.out_keys = [self.reward_key]
+
+    def train(self, mode: bool = True) -> GoalDiscriminatorReward:
+        """Sets this module's flag only; the shared discriminator is left as is."""
+        self.training = mode
+        return self
+
+    def _get_input(self, tensordict: TensorDictBase, key: NestedKey, name: str) -> Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise _missing_key_error(
+                type(self).__name__,
+                key,
+                name,
+                f"Pass {name}=<key> to the constructor to read another entry.",
+                tensordict,
+            )
+        return value
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes ``R = logit(achieved goal, goal)`` at ``reward_key``."""
+        achieved_goal, goal, leading = _flat_goal_pairs(
+            self._get_input(tensordict, self.achieved_goal_key, "achieved_goal_key"),
+            self._get_input(tensordict, self.desired_goal_key, "desired_goal_key"),
+            self.input_normalizer,
+        )
+        ag_slot, goal_slot = _discriminator_input_keys(
+            self.discriminator, self.achieved_goal_key, self.desired_goal_key
+        )
+        n = achieved_goal.shape[0]
+        inputs = TensorDict({ag_slot: achieved_goal, goal_slot: goal}, batch_size=[n])
+        logits = _discriminator_logits(
+            self.discriminator,
+            inputs,
+            self.logits_key,
+            n,
+            "Pass logits_key=<key> to the constructor to read another entry.",
+        )
+        reward = logits.reshape(*leading, 1)
+        if self.clip is not None:
+            reward = reward.clamp(min=self.clip[0], max=self.clip[1])
+        tensordict.set(self.reward_key, reward)
+        return tensordict
+
+
+# --------------------------------------------------------------------------- the loss
 
 
 class GoalDiscriminatorLoss(LossModule):
@@ -142,7 +538,7 @@ class GoalDiscriminatorLoss(LossModule):
         device (torch.device, optional): device of the coefficient buffer.
         input_gradient (str, optional): how the penalty's input gradient is
             computed. ``"chain_rule"``: written out through the MLP's layers
-            (:func:`~torchrl_gofar.objectives.discriminator_math.mlp_logits_and_input_gradient`),
+            (:func:`mlp_logits_and_input_gradient`),
             in the same network call as the positives and negatives; the loss
             is then first-order (no double backward), so a training step
             compiles whole and batches under ``torch.vmap``. Needs a TorchRL

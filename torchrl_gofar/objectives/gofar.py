@@ -124,7 +124,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
     With the residual :math:`y = R + \gamma (1 - \text{terminated}) V(s'; g) - V(s; g)`:
 
     * ``loss_value`` :math:`= (1-\gamma)\,\mathbb{E}[V(s_0; g)] + c\,\mathbb{E}[f_\star(y)]`
-      (:math:`c` = ``dual_scale``, 1 by default)
+      (:math:`c` = ``dual_scale``, 2 by default: the public code's ``mean (y+1)^2``)
       (for KL with ``normalized=True``: :math:`\log \mathbb{E}[e^{y}]`, eq. 47);
     * ``loss_actor`` :math:`= \mathbb{E}[w\, \ell(\pi, a)]` with the detached
       weight :math:`w = f_\star'(y)` (the density ratio :math:`d^*/d^O`) and
@@ -154,9 +154,9 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         delay_value (bool): if ``True``, ``V(s')`` comes from a target copy of
             the value network (update it with
             :class:`~torchrl.objectives.SoftUpdate`), as the public code does
-            (polyak 0.95 every 20 updates). Defaults to ``False``: the gradient
-            of the dual objective itself, which flows through ``V(s')`` as in
-            Algorithm 2.
+            (polyak 0.95 every 20 updates). Defaults to ``True``. ``False``: the
+            gradient of the dual objective itself, which flows through ``V(s')``
+            as in Algorithm 2.
         actor_loss (str): ``"auto"`` (default) picks ``"nll"`` for a
             probabilistic actor and ``"mse"`` otherwise.
         max_weight (float, optional): clip the policy weights from above (the
@@ -167,7 +167,7 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             ``(y+1)^2/2`` (``c = 1`` with ``"chi2_paper"``); the public code
             minimises ``(1-gamma) V(s0) + mean (y+1)^2``, i.e. ``c = 2``, which
             halves the initial-state term's weight relative to the residuals.
-            Defaults to ``1.0``.
+            Defaults to ``2.0`` (the public code).
         reduction (str, optional): ``"mean"`` (default), ``"sum"`` or ``"none"``
             (per-transition ``loss_value`` / ``loss_actor``, shape of the batch;
             refused for a normalised dual such as KL's, which is not a mean of
@@ -175,10 +175,18 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
             (``("collector", "mask")``) drops transitions from both losses (and
             from KL's normalisation). Diagnostics are always means.
         action_reduction (str): how the squared error of a deterministic actor
-            is reduced over action dimensions: ``"sum"`` (default; the
-            log-likelihood of a fixed-variance Gaussian, Algorithm 2) or
-            ``"mean"`` (the public code's ``mean(w * (pi(s) - a)^2)`` over batch
-            and action dims). Ignored with ``actor_loss="nll"``.
+            is reduced over action dimensions: ``"mean"`` (default; the public
+            code's ``mean(w * (pi(s) - a)^2)`` over batch and action dims) or
+            ``"sum"`` (the log-likelihood of a fixed-variance Gaussian,
+            Algorithm 2). Ignored with ``actor_loss="nll"``.
+
+    **Defaults.** Every default above that is also a hyper-parameter of the
+    recipe is the default profile's, ``algorithm=gofar`` (the public code,
+    ``torchrl_gofar/configs/algorithm/gofar.yaml``; ``tests/test_defaults.py``
+    keeps them equal). The paper's Algorithm 2 is ``delay_value=False,
+    dual_scale=1.0, action_reduction="sum"``; the ``gofar_paper`` profile
+    takes the appendix's ``dual_scale`` and ``action_reduction`` and keeps the
+    target network.
 
     **Initial states.** The :math:`s_0` term reads a sub-tensordict of the
     input, under the ``initial`` key (``"initial"`` by default), holding the
@@ -292,11 +300,11 @@ class GoFARLoss(TD0GammaMixin, LazyInKeysMixin, LossModule):
         value_network: TensorDictModule,
         *,
         divergence: str | FDivergence = "chi2_paper",
-        delay_value: bool = False,
+        delay_value: bool = True,
         actor_loss: str = "auto",
         max_weight: float | None = None,
-        dual_scale: float = 1.0,
-        action_reduction: str = "sum",
+        dual_scale: float = 2.0,
+        action_reduction: str = "mean",
         reduction: str | None = None,
     ) -> None:
         self._in_keys = None

@@ -32,6 +32,7 @@ import copy
 from typing import Any
 
 from torchrl_gofar.divergences import get_divergence
+from torchrl_gofar.objectives.gofar import GoFARLoss
 
 __all__ = ["GOFAR_VARIANTS", "gofar_variant", "make_gofar_variant_loss"]
 
@@ -120,7 +121,5 @@ def make_gofar_variant_loss(actor_network, value_network, variant: str | dict = 
     ``variant`` is a name (passed with ``kwargs`` to :func:`gofar_variant`)
     or a dict it returned.
     """
-    from torchrl_gofar.objectives.gofar import GoFARLoss
-
     config = gofar_variant(variant, **kwargs) if isinstance(variant, str) else variant
     return GoFARLoss(actor_network, value_network, **config["loss"])

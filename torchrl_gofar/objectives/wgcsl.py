@@ -84,10 +84,11 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
       :math:`\ell` the squared error (deterministic actor, public code) or the
       negative log-likelihood (probabilistic actor, eq. 61).
 
-    The advantage is ``"policy"`` (default): :math:`A = y - Q(s, \pi(s); g)`,
-    the public code's corrected form (the GoFAR paper's WGCSL numbers predate
-    that fix), or ``"data"``: :math:`A = y - Q(s, a; g)`, the form written in
-    the paper (G.1).
+    The advantage is ``"data"`` (default): :math:`A = y - Q(s, a; g)`, the form
+    written in the paper (G.1) and that of the GoFAR paper's WGCSL numbers, or
+    ``"policy"``: :math:`A = y - Q(s, \pi(s); g)`, the public code's later
+    fix. The defaults that are recipe hyper-parameters are ``algorithm=wgcsl``'s
+    (``configs/algorithm/wgcsl.yaml``; ``tests/test_defaults.py``).
 
     Args:
         actor_network (TensorDictModule or ProbabilisticTensorDictSequential):
@@ -99,7 +100,7 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
             ``"state_action_value"`` (e.g. :func:`torchrl_gofar.networks.make_qvalue`).
 
     Keyword Args:
-        advantage (str): ``"policy"`` (default) or ``"data"``, see above.
+        advantage (str): ``"data"`` (default) or ``"policy"``, see above.
         max_weight (float, optional): the upper bound of ``exp(A)``.
             Defaults to 10.0 (public code). ``None``: no bound.
         use_offset_weight (bool): multiply by ``gamma ** goal_offset``
@@ -197,7 +198,7 @@ class WGCSLLoss(ActorCriticMixin, TD0GammaMixin, LazyInKeysMixin, LossModule):
         actor_network: TensorDictModule,
         qvalue_network: TensorDictModule,
         *,
-        advantage: str = "policy",
+        advantage: str = "data",
         max_weight: float | None = 10.0,
         use_offset_weight: bool = True,
         delay_qvalue: bool = True,

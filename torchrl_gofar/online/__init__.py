@@ -19,11 +19,10 @@ online with DDPG (Lillicrap et al., 2016) and hindsight experience replay
   settings;
 * :mod:`~torchrl_gofar.online.loop`: :func:`train_ddpg_her`, the loop.
 
-:mod:`torchrl_gofar.online_her` re-exports all of it under its former names.
-See ``docs/online_her.md``.
+The loss itself, :class:`~torchrl_gofar.objectives.ddpg_her.HERDDPGLoss`,
+lives with the other losses. See ``docs/online_her.md``.
 """
 
-from torchrl_gofar.objectives.ddpg_her import ClampedTD0Estimator, HERDDPGLoss
 from torchrl_gofar.online.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -42,10 +41,8 @@ from torchrl_gofar.online.policy import HERExploration, make_her_policy
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
-    "ClampedTD0Estimator",
     "DDPGHERSettings",
     "EpisodeReplayBuffer",
-    "HERDDPGLoss",
     "HERExploration",
     "HERLearner",
     "HERPolicyFactory",

@@ -35,7 +35,8 @@ __all__ = [
     "training_config",
 ]
 
-# the format name predates the torchrl_gofar.online package: files keep it
+# a name written into and checked in every file (no class path: the files hold only
+# tensors and plain data); it predates the torchrl_gofar.online package, files keep it
 CHECKPOINT_FORMAT = "torchrl_gofar.online_her"
 CHECKPOINT_VERSION = 1
 

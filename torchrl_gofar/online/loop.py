@@ -36,6 +36,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
+from torchrl_gofar.evaluation import evaluate
 from torchrl_gofar.online.checkpoint import (
     best_checkpoint_path,
     save_her_checkpoint,
@@ -366,8 +367,6 @@ def _end_of_cycle(run: _Run) -> bool:
 
 def _evaluate(run: _Run) -> None:
     """Deterministic evaluation (same seeds every time), history entry, checkpoints."""
-    from torchrl_gofar.evaluation import evaluate
-
     s = run.settings
     summary: dict[str, float] = {}
     if run.eval_env is not None:

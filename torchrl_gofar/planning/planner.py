@@ -32,6 +32,11 @@ from torch import Tensor, nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_gofar._atomic import atomic_path
+from torchrl_gofar.data import HindsightRelabel
+from torchrl_gofar.data.goal_space import goal_space_view
+from torchrl_gofar.networks import InputNormalizer, make_actor, normalizers_from_dataset
+from torchrl_gofar.training.algorithms import build_algorithm
+from torchrl_gofar.training.update_step import UpdateStep
 
 __all__ = ["PLANNER_DEFAULTS", "GoalPlanner", "plan_quality", "train_planner"]
 
@@ -72,8 +77,6 @@ class GoalPlanner(nn.Module):
     @classmethod
     def build(cls, *, goal_dim: int, k: int, scale, hidden=(256, 256), **config) -> GoalPlanner:
         """An untrained planner (identity normalisers) with the library's actor."""
-        from torchrl_gofar.networks import InputNormalizer, make_actor
-
         actor = make_actor(
             goal_dim,
             goal_dim,
@@ -235,12 +238,6 @@ def train_planner(
         since the previous record and the :func:`plan_quality` fields.
     """
     from tqdm.auto import tqdm
-
-    from torchrl_gofar.data import HindsightRelabel
-    from torchrl_gofar.data.goal_space import goal_space_view
-    from torchrl_gofar.networks import normalizers_from_dataset
-    from torchrl_gofar.training.algorithms import build_algorithm
-    from torchrl_gofar.training.update_step import UpdateStep
 
     if updates < 1 or batch_size < 1:
         raise ValueError(f"updates and batch_size must be positive, got {updates}, {batch_size}.")

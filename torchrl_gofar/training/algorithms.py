@@ -23,6 +23,7 @@ from typing import Any
 
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
+from torchrl.data import Bounded
 from torchrl.objectives import LossModule
 
 from torchrl_gofar.envs.registry import GoalTask
@@ -32,8 +33,21 @@ from torchrl_gofar.networks import (
     make_value,
     xavier_init_,
 )
+from torchrl_gofar.objectives import (
+    ActionableModelLoss,
+    GCSLLoss,
+    GoalDiscriminatorLoss,
+    GoalDiscriminatorReward,
+    GoFARLoss,
+    WGCSLLoss,
+    gofar_variant,
+    make_cql_loss,
+    make_ddpg_her_loss,
+    make_goal_discriminator,
+    make_iql_loss,
+)
 from torchrl_gofar.training.defaults import algorithm_defaults
-from torchrl_gofar.training.offline_algorithm import OfflineAlgorithm, _adam  # noqa: F401
+from torchrl_gofar.training.offline_algorithm import OfflineAlgorithm
 from torchrl_gofar.training.schema import ALGORITHM_RULES, check
 
 __all__ = [
@@ -139,13 +153,6 @@ def _init(params: Mapping[str, Any], *networks: nn.Module) -> None:
 
 
 def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import (
-        GoalDiscriminatorLoss,
-        GoalDiscriminatorReward,
-        GoFARLoss,
-        gofar_variant,
-        make_goal_discriminator,
-    )
 
     kwargs = {"divergence": params["divergence"], "relabel_ratio": params["relabel_ratio"]}
     if params["max_weight"] != "variant":
@@ -193,7 +200,6 @@ def _build_gofar(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
 
 
 def _build_gcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import GCSLLoss
 
     actor, _, _ = _nets(task, norms, params, probabilistic=params["probabilistic"])
     _init(params, actor)
@@ -201,7 +207,6 @@ def _build_gcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
 
 
 def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import WGCSLLoss
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
@@ -212,7 +217,6 @@ def _build_wgcsl(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlg
 
 
 def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import ActionableModelLoss
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
@@ -237,7 +241,6 @@ def _build_am(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgori
 
 
 def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import make_ddpg_her_loss
 
     actor, kw, dims = _nets(task, norms, params)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
@@ -247,7 +250,6 @@ def _build_ddpg(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgo
 
 
 def _build_iql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl_gofar.objectives import make_iql_loss
 
     actor, kw, dims = _nets(task, norms, params, probabilistic=True)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
@@ -264,9 +266,6 @@ def _build_iql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgor
 
 
 def _build_cql(task: GoalTask, norms, params: Mapping[str, Any]) -> OfflineAlgorithm:
-    from torchrl.data import Bounded
-
-    from torchrl_gofar.objectives import make_cql_loss
 
     actor, kw, dims = _nets(task, norms, params, probabilistic=True)
     qvalue = make_qvalue(*dims, task.action_dim, **kw)
@@ -395,7 +394,7 @@ def build_algorithm(
     """
     resolved = resolve_params(name, task.name, params)
     algo = ALGORITHMS[name].builder(task, normalizers, resolved)
-    algo._build_spec = (name, task, resolved)  # what materialize() builds again
+    algo._build_spec = (name, task, resolved, build_algorithm)  # what materialize() builds again
     return algo
 
 

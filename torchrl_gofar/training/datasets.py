@@ -21,6 +21,7 @@ from pathlib import Path
 
 from torchrl_gofar.data import EXPERT_TASKS, EpisodicDataset, collect
 from torchrl_gofar.envs.registry import get_task
+from torchrl_gofar.training.config import DATASET_COMPOSITIONS
 from torchrl_gofar.training.schema import restorable_dataset
 
 __all__ = ["cache_dir", "collect_composition", "dataset_cache_path", "prepare_dataset"]
@@ -125,8 +126,6 @@ def prepare_dataset(cfg: Mapping, *, log=print) -> EpisodicDataset:
         FileNotFoundError: ``dataset.path`` does not exist.
         DatasetTaskMismatchError: the dataset was collected for another task.
     """
-    from torchrl_gofar.training.config import DATASET_COMPOSITIONS
-
     task = cfg["task"]["name"]
     d = cfg["dataset"]
     if d["path"] is not None:

@@ -22,6 +22,7 @@ import yaml
 __all__ = [
     "CONFIG_DIR",
     "algorithm_defaults",
+    "algorithm_names",
     "defaults_table",
     "recipe_defaults",
     "task_settings",
@@ -52,6 +53,18 @@ def algorithm_defaults(name: str) -> dict[str, Any]:
     data = copy.deepcopy(data)
     data.pop("name", None)
     return data
+
+
+def algorithm_names() -> list[str]:
+    """The methods that have a defaults file (``algorithm/<name>.yaml``), sorted.
+
+    The method registry (:data:`~torchrl_gofar.training.algorithms.ALGORITHMS`)
+    builds exactly these (``tests/test_defaults.py`` checks it).
+
+    >>> algorithm_names()[:3]
+    ['am', 'cql', 'ddpg']
+    """
+    return sorted(p.stem for p in (CONFIG_DIR / "algorithm").glob("*.yaml"))
 
 
 def recipe_defaults() -> dict[str, Any]:
@@ -106,9 +119,7 @@ def defaults_table(names: list[str] | None = None) -> str:
     ``null`` means the per-task or per-variant default the method's
     docstring names (e.g. the paper's best relabel rate per task).
     """
-    from torchrl_gofar.training.algorithms import available_algorithms
-
-    names = names or available_algorithms()
+    names = names or algorithm_names()
     columns = {n: algorithm_defaults(n) for n in names}
     keys: list[str] = []
     for values in columns.values():

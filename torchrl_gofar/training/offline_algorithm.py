@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -97,7 +97,9 @@ class OfflineAlgorithm(nn.Module):
             else None
         )
         self._target_tau = target_tau
-        self._build_spec: tuple[str, GoalTask, dict] | None = None  # set by build_algorithm
+        # (name, task, params, builder), set by build_algorithm: what materialize() builds
+        # again (the builder is passed in because it lives in the layer above this class)
+        self._build_spec: tuple[str, GoalTask, dict, Callable[..., OfflineAlgorithm]] | None = None
         self.target_updater: SoftUpdate | None = None
         # TorchRL's SoftUpdate reads the parameters' storages when built, which a
         # build on the meta device has not got: there it comes with materialize()
@@ -143,16 +145,14 @@ class OfflineAlgorithm(nn.Module):
             raise ValueError("materialize() is for a method built on the meta device.")
         if self._build_spec is None:
             raise ValueError("materialize() needs a method made by build_algorithm().")
-        from torchrl_gofar.training.algorithms import build_algorithm  # the builder above us
-
-        name, task, params = self._build_spec
+        name, task, params, build = self._build_spec
         norms = {m.dim: m for m in self.modules() if isinstance(m, InputNormalizer)}
         with torch.device(device):
             normalizers = tuple(
                 InputNormalizer(dim, clip=norms[dim].clip, eps=norms[dim].eps)
                 for dim in (task.obs_dim, task.goal_dim)
             )
-            algo = build_algorithm(name, task, normalizers, params)
+            algo = build(name, task, normalizers, params)
         if state_dict is not None:
             algo.load_state_dict(state_dict)
         return algo

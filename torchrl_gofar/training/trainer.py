@@ -129,7 +129,7 @@ class Trainer:
         self.log = log
         #: called as ``on_evaluation(trainer, row)`` after each evaluation during training
         #: (``row``: the ``eval.csv`` row), once that update's checkpoint, if due, is written;
-        #: e.g. to report to a hyper-parameter search (torchrl_gofar.training.ray_tune)
+        #: e.g. to report to a hyper-parameter search (torchrl_gofar.tune.sweep)
         self.on_evaluation = on_evaluation
         cfg = self.cfg
         self.run_dir = Path(cfg["run_dir"])

@@ -18,15 +18,15 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.ray_search_space import METRIC_MODES
-from torchrl_gofar.training.ray_trial import _TRIAL_KEYS, trial_run_dirs
+from torchrl_gofar.tune.search_space import METRIC_MODES
+from torchrl_gofar.tune.trial import _TRIAL_KEYS, trial_run_dirs
 
 __all__ = ["SweepResult", "best_configs", "trial_rows", "trials_csv"]
 
 
 @dataclass
 class SweepResult:
-    """What :func:`~torchrl_gofar.training.ray_tune.tune_sweep` returns.
+    """What :func:`~torchrl_gofar.tune.sweep.tune_sweep` returns.
 
     Attributes:
         experiment: the Tune experiment directory (path or URI).

@@ -5,7 +5,7 @@ and the metrics a sweep ranks by.
 Tune domains (``ray.tune`` is imported when it is called, not before);
 :func:`set_config_key` sets one sampled value in a trial's config;
 :func:`success_score` is the default ranking metric (see
-:mod:`torchrl_gofar.training.ray_tune`).
+:mod:`torchrl_gofar.tune.sweep`).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ _SWEEP_KEYS = ("algorithm", "algorithm.name", "task", "task.name", "seed", "seed
 
 def success_score(metrics: Mapping[str, float]) -> float:
     """Success rate, ties broken by the final distance (``success_rate - final_distance / 1000``:
-    see :mod:`torchrl_gofar.training.ray_tune`).
+    see :mod:`torchrl_gofar.tune.sweep`).
 
     >>> success_score({"success_rate": 0.5, "final_distance": 0.02})
     0.49998

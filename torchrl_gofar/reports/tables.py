@@ -1,17 +1,26 @@
 """The report's numbers and tables: statistics over seeds, ranks, Markdown and CSV.
 
-:func:`summarize` turns runs (:mod:`torchrl_gofar.training.runs`) into one
-cell per (task, run label) and metric, mean and sample std over seeds;
-:func:`format_markdown` lays them out as the paper does (a row per task, a
-column per method, the best cell of each row in bold, an average-rank row),
-each table followed by the paper's numbers for the same tasks and algorithms
-(matched by algorithm name, whatever the runs' labels), and a summary of the
-runs (seeds, updates, dataset checksums).
+:func:`summarize` turns runs (:mod:`torchrl_gofar.reports.runs`) into one
+cell per (task, run label) and metric, mean and sample std over seeds, with
+warnings about the runs themselves (unfinished and diverged runs, seeds or
+algorithms trained on different datasets); :func:`format_markdown` lays them
+out as the paper does (a row per task, a column per method, the best cell of
+each row in bold, an average-rank row), each table followed by the paper's
+numbers for the same tasks and algorithms (matched by algorithm name, whatever
+the runs' labels), then GoFAR's ablation table and a closing "Runs" table
+(seeds, unfinished and diverged runs, update counts, dataset checksums and
+training wall time per task and method, and the machines the runs name).
+
+GoFAR's ablation variants (HER, Binary, KL) are reported beside the GoFAR profile
+they are built on, not as extra methods of the main tables (4-6):
+:func:`split_ablations` decides which runs form the main comparison and which the
+ablation table (7), :func:`main_comparison` restricts a summary to the former.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -21,30 +30,18 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.algorithms import ALGORITHMS, display_name
-from torchrl_gofar.training.paper_results import (
+from torchrl_gofar.reports.paper import (
     BEST_HER_RATE,
+    PAPER_ABLATION,
     PAPER_CITATION,
     PAPER_SEEDS,
+    PAPER_TABLES,
     SEEDS_NOTE,
     PaperTable,
     paper_column,
     paper_tables_for,
 )
-from torchrl_gofar.training.report_ablations import (
-    ABLATION_BASE,
-    _restrict,
-    ablation_section,
-    main_comparison,
-    split_ablations,
-)
-from torchrl_gofar.training.report_runs import (
-    _MISSING,
-    _dataset_warnings,
-    _runs_section,
-    _unfinished_warnings,
-)
-from torchrl_gofar.training.runs import (
+from torchrl_gofar.reports.runs import (
     TASK_ORDER,
     Run,
     _order,
@@ -54,7 +51,8 @@ from torchrl_gofar.training.runs import (
     group_runs,
     order_labels,
 )
-from torchrl_gofar.training.significance import SIGNIFICANCE_LEVEL, welch_t_test
+from torchrl_gofar.reports.significance import SIGNIFICANCE_LEVEL, welch_t_test
+from torchrl_gofar.training.algorithms import ALGORITHMS, display_name
 
 __all__ = [
     "ABLATION_BASE",
@@ -64,6 +62,7 @@ __all__ = [
     "METRIC_TITLES",
     "CellStats",
     "Summary",
+    "ablation_section",
     "average_ranks",
     "format_cell",
     "format_markdown",
@@ -89,6 +88,18 @@ METRIC_TITLES: dict[str, str] = {
 DISPLAY_NAMES: dict[str, str] = {name: spec.display for name, spec in ALGORITHMS.items()}
 
 _TIE_TOL = 1e-12
+
+#: the ablation variants (table 7's columns that are not in tables 4-6)
+_ABLATION_ONLY = frozenset(PAPER_ABLATION.algorithms) - frozenset(
+    PAPER_TABLES["discounted_return"].algorithms
+)
+#: the GoFAR profile the ablation configs are variants of (configs/algorithm/gofar_her.yaml,
+#: gofar_binary.yaml, gofar_kl.yaml: the public code's settings, with which the authors made
+#: table 7; tests/test_report.py checks the configs): the ablation table's GoFAR column
+ABLATION_BASE = "gofar"
+
+#: an empty table cell
+_MISSING = "—"
 
 
 # ---------------------------------------------------------------------------
@@ -203,7 +214,7 @@ class Summary:
         cells: ``(task, label) -> metric -> CellStats``.
         tasks, algorithms: those with at least one cell, in table order;
             ``algorithms`` holds the run labels (the methods: the algorithm
-            names unless runs were labelled, see :func:`~torchrl_gofar.training.runs.label_runs`).
+            names unless runs were labelled, see :func:`~torchrl_gofar.reports.runs.label_runs`).
         runs: every run (the curves use them all).
         warnings: problems worth a look (unfinished or diverged runs, differing datasets).
         diverged: ``(task, label) ->`` the number of its runs that diverged (left out of
@@ -250,7 +261,7 @@ def summarize(
 
     Finished runs use ``final.json``; unfinished ones are left out, or with
     ``include_unfinished`` enter with their last evaluation. The runs keep
-    their labels (:func:`~torchrl_gofar.training.runs.find_runs` gives them).
+    their labels (:func:`~torchrl_gofar.reports.runs.find_runs` gives them).
     """
     metrics = check_metrics(metrics)
     check_duplicates(runs)
@@ -295,6 +306,163 @@ def summarize(
         display_names={r.label: r.display for r in runs},
         diverged=diverged,
     )
+
+
+# ---------------------------------------------------------------------------
+# what the report says about the runs themselves
+
+
+def _unfinished_warnings(runs: Sequence[Run], include_unfinished: bool) -> list[str]:
+    warnings = []
+    unfinished = [r for r in runs if not r.finished and r.diverged is None]
+    if unfinished:
+        how = "tables use their last evaluation" if include_unfinished else "curves only"
+        listed = ", ".join(
+            f"{r.name} (update {r.updates or 0}/{r.target_updates})" for r in unfinished
+        )
+        warnings.append(f"{len(unfinished)} unfinished run(s) without final.json ({how}): {listed}")
+    lost = [r for r in runs if r.diverged is not None]
+    if lost:
+        listed = "; ".join(f"{r.name} ({_diverged_at(r)})" for r in lost)
+        warnings.append(
+            f"{len(lost)} run(s) diverged (a non-finite loss or weight stopped them; left out "
+            f"of the tables, counted in their cells, curves up to the divergence): {listed}"
+        )
+    return warnings
+
+
+def _diverged_at(run: Run) -> str:
+    d = run.diverged or {}
+    return f"update {d.get('update', '?')}/{run.target_updates}: {d.get('reason', '?')}"
+
+
+def _dataset_warnings(runs: Sequence[Run]) -> list[str]:
+    warnings = []
+    for (task, label), group in group_runs(runs).items():
+        shas = {r.dataset_sha256 for r in group} - {None}
+        if len(shas) > 1:
+            warnings.append(
+                f"{task} / {label}: seeds used different datasets "
+                f"({', '.join(sorted(s[:12] for s in shas))})"
+            )
+    for task in _order({r.task for r in runs}, TASK_ORDER):
+        shas = {r.dataset_sha256 for r in runs if r.task == task} - {None}
+        if len(shas) > 1:
+            warnings.append(f"{task}: the algorithms were not all trained on the same dataset")
+    return warnings
+
+
+def _process_seconds(runs: Sequence[Run]) -> tuple[float, int]:
+    """The finished runs' training seconds counted once per process (stacked members share
+    their process's wall time) and the number of processes."""
+    timed = [r for r in runs if r.finished and r.wall_time_s is not None]
+    seconds = sum(r.wall_time_s / r.stacked_members for r in timed)
+    return seconds, round(sum(1 / r.stacked_members for r in timed))
+
+
+def _wall_cell(runs: Sequence[Run]) -> str:
+    seconds, processes = _process_seconds(runs)
+    if not processes:
+        return _MISSING
+    seeds = sum(r.finished and r.wall_time_s is not None for r in runs)
+    unit = "process" if processes == 1 else "processes"
+    return f"{seconds:,.0f} s ({processes} {unit}, {seeds} seed{'s' if seeds != 1 else ''})"
+
+
+def _machines_note(runs: Sequence[Run]) -> list[str]:
+    machines: dict[str, int] = {}
+    for r in runs:
+        if r.finished and r.machine:
+            machines[r.machine] = machines.get(r.machine, 0) + 1
+    if not machines:
+        return []
+    seconds, processes = _process_seconds(runs)
+    listed = "; ".join(f"{m} ({n} runs)" for m, n in sorted(machines.items()))
+    return [
+        "",
+        f"Machines (from `final.json`): {listed}. Wall time: `final.json`'s training time, "
+        "counted once per process (stacked seeds share one); "
+        f"{seconds / 3600:,.1f} h in all over {processes} processes (some ran side by side).",
+    ]
+
+
+def _runs_section(summary: Summary) -> list[str]:
+    lines = [
+        "## Runs",
+        "",
+        "| Task | Algorithm | Seeds | Unfinished | Diverged | Updates | Dataset sha256 "
+        "| Same dataset | Wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (task, label), group in group_runs(summary.runs).items():
+        finished = [r for r in group if r.finished]
+        unfinished = [r for r in group if not r.finished and r.diverged is None]
+        lost = [r for r in group if r.diverged is not None]
+        shas = sorted({r.dataset_sha256 for r in group} - {None})
+        same = "?" if not shas else ("yes" if len(shas) == 1 else "**no**")
+        updates = sorted({r.updates for r in finished if r.updates is not None})
+        cols = [
+            task,
+            summary.display(label),
+            ", ".join(str(r.seed) for r in group),
+            ", ".join(f"{r.seed} ({r.updates or 0}/{r.target_updates})" for r in unfinished)
+            or _MISSING,
+            ", ".join(f"{r.seed} (update {(r.diverged or {}).get('update', '?')})" for r in lost)
+            or _MISSING,
+            ", ".join(str(u) for u in updates) or _MISSING,
+            ", ".join(f"`{s[:12]}`" for s in shas) or "?",
+            same,
+            _wall_cell(group),
+        ]
+        lines.append("| " + " | ".join(cols) + " |")
+    return lines + _machines_note(summary.runs)
+
+
+# ---------------------------------------------------------------------------
+# the main comparison and the ablation table
+
+
+def split_ablations(summary: Summary) -> tuple[list[str], list[str]]:
+    """The run labels of the main comparison (tables 4-6) and of the ablation table (7).
+
+    Ablation variants (GoFAR (HER), (Binary), (KL)) go to the ablation table only, with
+    the GoFAR runs of their base profile (:data:`ABLATION_BASE`); those base runs stay in
+    the main tables unless another GoFAR profile is there (the comparison's GoFAR:
+    one GoFAR column per table, so the average ranks compare the paper's five methods).
+    Without ablation variants every label is the main comparison's.
+
+    >>> s = Summary((), (), ("gofar", "gofar_her", "gofar_paper", "wgcsl"), {}, ())
+    >>> split_ablations(s)
+    (['gofar_paper', 'wgcsl'], ['gofar', 'gofar_her'])
+    """
+    labels = list(summary.algorithms)
+    ablations = [a for a in labels if paper_column(summary.algorithm(a)) in _ABLATION_ONLY]
+    if not ablations:
+        return labels, []
+    base = [a for a in labels if summary.algorithm(a) == ABLATION_BASE]
+    other_gofar = [
+        a
+        for a in labels
+        if a not in ablations and a not in base and paper_column(summary.algorithm(a)) == "gofar"
+    ]
+    main = [a for a in labels if a not in ablations and (a not in base or not other_gofar)]
+    return main, [a for a in labels if a in base or a in ablations]
+
+
+def _restrict(summary: Summary, labels: Sequence[str]) -> Summary:
+    """``summary`` with only ``labels`` as columns (and the tasks where they have a place)."""
+    keep = set(labels)
+    placed = {t for t, a in [*summary.cells, *summary.diverged] if a in keep}
+    return dataclasses.replace(
+        summary,
+        algorithms=tuple(a for a in summary.algorithms if a in keep),
+        tasks=tuple(t for t in summary.tasks if t in placed),
+    )
+
+
+def main_comparison(summary: Summary) -> Summary:
+    """``summary`` with the main comparison's labels only (:func:`split_ablations`)."""
+    return _restrict(summary, split_ablations(summary)[0])
 
 
 # ---------------------------------------------------------------------------
@@ -569,6 +737,47 @@ def _our_table(summary: Summary, metric: str) -> list[str]:
         names=summary.display,
         notes={k: f" +{n} diverged" for k, n in summary.diverged.items()},
     )
+
+
+def ablation_section(summary: Summary, *, paper: bool) -> list[str]:
+    """Table 7's layout: GoFAR (its :data:`ABLATION_BASE` runs) beside its variants, one
+    table per metric, the paper's table 7 after ours for its metric."""
+    base = [a for a in summary.algorithms if summary.algorithm(a) == ABLATION_BASE]
+    where = (
+        f"GoFAR here is the `{ABLATION_BASE}` profile the variants are built on "
+        "(configs/algorithm/gofar_her.yaml, gofar_binary.yaml, gofar_kl.yaml), so each "
+        "column differs from it in one component"
+    )
+    lines = [
+        "## GoFAR ablations (table 7)",
+        "",
+        where + ("." if base else f"; no `{ABLATION_BASE}` run yet."),
+        "",
+    ]
+    for metric in summary.metrics:
+        if not summary.cells:
+            break
+        better = "higher" if HIGHER_IS_BETTER[metric] else "lower"
+        lines += [
+            f"### {METRIC_TITLES[metric]} ({better} is better)",
+            "",
+            *_our_table(summary, metric),
+        ]
+        lines.append("")
+        if paper and metric == PAPER_ABLATION.metric:
+            columns = list(  # the paper's GoFAR column even before our base runs exist
+                dict.fromkeys(
+                    ["gofar", *(paper_column(summary.algorithm(a)) for a in summary.algorithms)]
+                )
+            )
+            lines += _paper_section(
+                PAPER_ABLATION,
+                summary.tasks,
+                columns,
+                set(PAPER_TABLES["discounted_return"].algorithms),
+                her_note=False,
+            )
+    return lines
 
 
 def write_csv(summary: Summary, path: Path) -> None:

@@ -65,7 +65,7 @@ falls short on those; a 200-seed check won about a quarter of them, against
 Example:
 
 >>> import torch
->>> from torchrl_gofar.data.expert_fetchslide import (
+>>> from torchrl_gofar.data.experts.fetch_slide import (
 ...     FetchSlideExpert, release_velocity, stop_displacement)
 >>> expert = FetchSlideExpert()
 >>> obs = torch.zeros(2, 25)
@@ -85,7 +85,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchrl_gofar.data.experts import _Expert
+from torchrl_gofar.data.experts.base import _Expert, register_expert
 
 __all__ = ["FetchSlideExpert", "SPEED_TABLE", "release_velocity", "stop_displacement"]
 
@@ -303,3 +303,6 @@ class FetchSlideExpert(_Expert):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(noise={self.noise}, fixed_command={self.fixed_command})"
+
+
+register_expert("FetchSlide", FetchSlideExpert.scripted)

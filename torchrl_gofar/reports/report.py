@@ -17,11 +17,13 @@ metric with its ``_std`` over evaluation episodes) and, once the run finished,
 * ``results.csv``: the same numbers in long format;
 * ``curves_<task>.png``: the three metrics against gradient updates, mean ± std
   over seeds per method;
+* ``summary_<metric>.png``: every task's final success rate (else the last metric
+  asked for) per method beside the paper's value (:func:`plot_summary`);
 * ``diagnostics_<task>.png``: for GoFAR-family runs with CSV logs, the
   discriminator's logits, V(s) beside its fixed point, the weight-zero
   fraction and the residual quantiles (:func:`plot_training_diagnostics`).
 
-A method is a *run label* (:func:`~torchrl_gofar.training.runs.label_runs`):
+A method is a *run label* (:func:`~torchrl_gofar.reports.runs.label_runs`):
 the algorithm name, or ``config.yaml``'s ``label``, or, for runs of one
 algorithm, task and seed that differ in config, the name with the differing
 keys (``gofar [divergence=kl]``). The paper's tables match by algorithm name.
@@ -29,11 +31,12 @@ keys (``gofar [divergence=kl]``). The paper's tables match by algorithm name.
 Unfinished runs (no ``final.json``) appear in the curves only, unless
 ``include_unfinished=True`` (then their last evaluation enters the tables).
 
-The parts: :mod:`~torchrl_gofar.training.runs` (loading and labelling runs),
-:mod:`~torchrl_gofar.training.report_tables` (statistics, ranks, Markdown,
-CSV), :mod:`~torchrl_gofar.training.report_runs` (warnings and the runs
-table), :mod:`~torchrl_gofar.training.report_plots` (figures); their names are
-importable from here too.
+The parts, in :mod:`torchrl_gofar.reports`: :mod:`~torchrl_gofar.reports.runs`
+(loading and labelling runs), :mod:`~torchrl_gofar.reports.tables` (statistics,
+ranks, warnings, Markdown, CSV), :mod:`~torchrl_gofar.reports.plots` (figures),
+:mod:`~torchrl_gofar.reports.paper` (the paper's numbers) and
+:mod:`~torchrl_gofar.reports.significance` (Welch's test); this module writes
+the report's files.
 
 From the command line: ``python recipes/report.py RUNS_ROOT``.
 """
@@ -47,98 +50,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.algorithms import ALGORITHMS, display_name  # noqa: F401
-from torchrl_gofar.training.paper_results import (  # noqa: F401
-    BEST_HER_RATE,
-    PAPER_CITATION,
-    PAPER_SEEDS,
-    SEEDS_NOTE,
-    PaperTable,
-    paper_tables_for,
-)
-from torchrl_gofar.training.report_plots import (  # noqa: F401
-    DIAGNOSTIC_PANELS,
-    _aligned,
-    _safe,
-    _seed_mean,
-    load_train_scalars,
+from torchrl_gofar.reports.plots import (
     plot_learning_curves,
     plot_summary,
     plot_training_diagnostics,
 )
-from torchrl_gofar.training.report_tables import (  # noqa: F401
-    _MISSING,
-    _TIE_TOL,
-    DECIMALS,
-    DISPLAY_NAMES,
-    HIGHER_IS_BETTER,
-    METRIC_TITLES,
-    CellStats,
-    Summary,
-    _close,
-    _her_note,
-    _markdown_table,
-    _num,
-    _paper_num,
-    _paper_section,
-    _runs_section,
-    _std,
-    average_ranks,
-    format_cell,
-    format_markdown,
-    rank_values,
-    summarize,
-    write_csv,
-)
-from torchrl_gofar.training.runs import (  # noqa: F401
-    _RUN_LAYOUT,
-    ALGORITHM_ORDER,
-    TASK_ORDER,
-    Run,
-    _hidden,
-    _load_config,
-    _load_eval,
-    _load_final,
-    _order,
-    _sort_key,
-    check_duplicates,
-    check_metrics,
-    find_runs,
-    group_runs,
-    label_runs,
-    load_run,
-)
+from torchrl_gofar.reports.runs import check_metrics, find_runs
+from torchrl_gofar.reports.tables import Summary, format_markdown, summarize, write_csv
 
-__all__ = [
-    "ALGORITHM_ORDER",
-    "DISPLAY_NAMES",
-    "METRICS",
-    "TASK_ORDER",
-    "CellStats",
-    "ReportResult",
-    "Run",
-    "Summary",
-    "average_ranks",
-    "build_report",
-    "display_name",
-    "find_runs",
-    "format_cell",
-    "format_markdown",
-    "label_runs",
-    "load_run",
-    "load_train_scalars",
-    "plot_learning_curves",
-    "plot_summary",
-    "plot_training_diagnostics",
-    "rank_values",
-    "summarize",
-]
-
-# the helpers' names before the split into runs / report_tables / report_plots
-_check_duplicates = check_duplicates
-_check_metrics = check_metrics
-_groups = group_runs
-_write_csv = write_csv
+__all__ = ["ReportResult", "build_report"]
 
 
 @dataclass

@@ -25,9 +25,8 @@ from typing import Any
 import numpy as np
 
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.paper_results import PAPER_TABLES, paper_column
-from torchrl_gofar.training.report_tables import METRIC_TITLES, Summary, main_comparison
-from torchrl_gofar.training.runs import (
+from torchrl_gofar.reports.paper import PAPER_TABLES, paper_column
+from torchrl_gofar.reports.runs import (
     TASK_ORDER,
     Run,
     _order,
@@ -35,6 +34,7 @@ from torchrl_gofar.training.runs import (
     group_runs,
     order_labels,
 )
+from torchrl_gofar.reports.tables import METRIC_TITLES, Summary, main_comparison
 
 __all__ = [
     "DIAGNOSTIC_PANELS",

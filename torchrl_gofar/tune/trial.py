@@ -25,7 +25,9 @@ from typing import Any
 from torchrl_gofar._atomic import atomic_path
 from torchrl_gofar._ray import claim_kill
 from torchrl_gofar.evaluation import METRICS
-from torchrl_gofar.training.ray_search_space import set_config_key, success_score
+from torchrl_gofar.training.stacked import train_stacked
+from torchrl_gofar.training.trainer import train
+from torchrl_gofar.tune.search_space import set_config_key, success_score
 
 __all__ = ["restore_run_dirs", "run_trial", "trial_run_dirs"]
 
@@ -200,9 +202,6 @@ def _untracked_semaphores() -> None:
 def run_trial(params: dict[str, Any], *, bases: Mapping[str, dict], options: Mapping) -> None:
     """The Tune function of a trial (see the module docstring): restore, train, report."""
     from ray import tune
-
-    from torchrl_gofar.training.stacked import train_stacked
-    from torchrl_gofar.training.trainer import train
 
     started = time.time()
     _untracked_semaphores()

@@ -31,12 +31,11 @@ steps of 1/episodes, so the ranking is success first, then distance). Early in
 training most configurations share a success rate of 0; on the bare success
 rate ASHA could not tell them apart and would stop none.
 
-The parts: :mod:`~torchrl_gofar.training.ray_search_space` (``--search``
-parsing, config keys, metrics), :mod:`~torchrl_gofar.training.ray_trial` (a
-trial: restore, train, report with checkpoints),
-:mod:`~torchrl_gofar.training.ray_results` (the trials and best-configuration
-tables); this module is the driver, :func:`tune_sweep`. Their names are
-importable from here too.
+The parts, in :mod:`torchrl_gofar.tune`: :mod:`~torchrl_gofar.tune.search_space`
+(``--search`` parsing, config keys, metrics), :mod:`~torchrl_gofar.tune.trial` (a
+trial: restore, train, report with checkpoints), :mod:`~torchrl_gofar.tune.results`
+(the trials and best-configuration tables); this module is the driver,
+:func:`tune_sweep`.
 """
 
 from __future__ import annotations
@@ -50,63 +49,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torchrl_gofar._atomic import atomic_path  # noqa: F401
-from torchrl_gofar._ray import (  # noqa: F401
-    KILL_WIPES_ENV,
-    claim_kill,
-    init_ray,
-    kill_once_marker,
-    require_ray,
-)
-from torchrl_gofar.evaluation import METRICS  # noqa: F401
+from torchrl_gofar._ray import KILL_WIPES_ENV, init_ray, kill_once_marker, require_ray
 from torchrl_gofar.training.config import ConfigError, resolve_config
-from torchrl_gofar.training.ray_results import (  # noqa: F401
-    SweepResult,
-    _rank_key,
-    _status,
-    best_configs,
-    trial_rows,
-    trials_csv,
-)
-from torchrl_gofar.training.ray_search_space import (  # noqa: F401
-    _SWEEP_KEYS,
-    METRIC_MODES,
-    SEARCH_KINDS,
-    _split_values,
-    _value,
-    parse_search_space,
-    set_config_key,
-    success_score,
-)
-from torchrl_gofar.training.ray_trial import (  # noqa: F401
-    _CHECKPOINT_FILES,
-    _MANIFEST,
-    _TRIAL_KEYS,
-    _checkpoint_update,
-    _copy_item,
-    _mean_metrics,
-    _Reporter,
-    _staged_checkpoint,
-    _untracked_semaphores,
-    restore_run_dirs,
-    run_trial,
-    trial_run_dirs,
-)
+from torchrl_gofar.training.datasets import dataset_cache_path, prepare_dataset
+from torchrl_gofar.tune.results import SweepResult, _rank_key, best_configs, trial_rows, trials_csv
+from torchrl_gofar.tune.search_space import METRIC_MODES, set_config_key
+from torchrl_gofar.tune.trial import _MANIFEST, run_trial
 
-__all__ = [
-    "SEARCH_KINDS",
-    "SweepResult",
-    "parse_search_space",
-    "run_trial",
-    "set_config_key",
-    "success_score",
-    "tune_sweep",
-]
-
-#: the results table's name before the split into ray_search_space / ray_trial / ray_results
-_table = best_configs
-#: the docstring examples of the parts, run with this module's (``doctest.testmod(ray_tune)``)
-__test__ = {"parse_search_space": parse_search_space, "set_config_key": set_config_key}
+__all__ = ["tune_sweep"]
 
 
 # ---------------------------------------------------------------------------- storage
@@ -156,8 +106,6 @@ def _absolute_paths(cfg: dict[str, Any]) -> None:
 def _prepare_datasets(bases: Mapping[str, dict], log: Callable[[str], None]) -> None:
     """Collect each self-collected dataset into the cache once, before the trials (which
     would otherwise all collect it at once, racing on the same cache entry)."""
-    from torchrl_gofar.training.datasets import dataset_cache_path, prepare_dataset
-
     for cfg in bases.values():
         resolved = resolve_config({**cfg, "run_dir": "unused"})
         d = resolved["dataset"]

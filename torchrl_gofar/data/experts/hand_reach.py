@@ -83,7 +83,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchrl_gofar.data.experts import _Expert
+from torchrl_gofar.data.experts.base import _Expert, register_expert
 
 __all__ = ["FINGERTIP_SITES", "HandReachExpert", "hand_reach_xml_path"]
 
@@ -213,7 +213,7 @@ class HandReachExpert(_Expert):
         contact_weight: weight of a contact row relative to a fingertip error.
         gravity_compensation: add ``S^T qfrc_bias / kp`` to the servo targets.
         xml_path: the hand XML; defaults to the one HandReach loads.
-        noise, generator: see :class:`~torchrl_gofar.data.experts._Expert`.
+        noise, generator: see :class:`~torchrl_gofar.data.experts.base._Expert`.
     """
 
     def __init__(
@@ -357,3 +357,6 @@ class HandReachExpert(_Expert):
             f"HandReachExpert(iterations={self.iterations}, damping={self.damping}, "
             f"clearance={self.clearance}, noise={self.noise})"
         )
+
+
+register_expert("HandReach", HandReachExpert.scripted)

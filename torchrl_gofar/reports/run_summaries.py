@@ -31,7 +31,7 @@ import os
 from pathlib import Path
 
 from torchrl_gofar._atomic import atomic_path
-from torchrl_gofar.training.runs import _hidden
+from torchrl_gofar.reports.runs import _hidden
 
 __all__ = ["SUMMARY_FILES", "export_run_summaries"]
 
