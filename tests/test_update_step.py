@@ -115,8 +115,11 @@ def test_bf16_trains_with_float32_weights_and_close_losses(cache, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", ["gofar", "ddpg"])
+@pytest.mark.parametrize("algorithm", ["gofar", "ddpg", "am", "cql"])
 def test_the_compiled_step_equals_the_eager_step(cache, tmp_path, algorithm):
+    """The whole update as one graph (``fullgraph=True``: a graph break would raise) computes
+    what the eager step computes; the methods with random draws (the penalty's interpolates,
+    AM's and CQL's random actions) included."""
     eager = Trainer(_config(cache, tmp_path / "a", algorithm), log=lambda *_: None)
     compiled = Trainer(_config(cache, tmp_path / "b", algorithm, compile=True), log=print)
     assert compiled.stepper.compiled and not eager.stepper.compiled
@@ -128,6 +131,52 @@ def test_the_compiled_step_equals_the_eager_step(cache, tmp_path, algorithm):
         for key in a:
             torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-5, msg=key)
     assert _gap(eager.algorithm.state_dict(), compiled.algorithm.state_dict()) < 1e-4
+
+
+def test_the_traced_adam_is_torchs_adam():
+    """The compiled step's Adam arithmetic (run eagerly here) against torch's fused Adam, on
+    the optimiser's own state, through a learning-rate change and a state_dict round trip."""
+    from torchrl_gofar.training.update_step import _TracedAdam
+
+    torch.manual_seed(0)
+    net_a = torch.nn.Sequential(torch.nn.Linear(5, 7), torch.nn.Tanh(), torch.nn.Linear(7, 2))
+    net_b = torch.nn.Sequential(torch.nn.Linear(5, 7), torch.nn.Tanh(), torch.nn.Linear(7, 2))
+    net_b.load_state_dict(net_a.state_dict())
+    groups = lambda net: [  # noqa: E731
+        {"params": list(net[0].parameters()), "lr": 1e-2},
+        {"params": list(net[2].parameters()), "lr": 3e-3},
+    ]
+    torch_adam = torch.optim.Adam(groups(net_a), fused=True)
+    ours_opt = torch.optim.Adam(groups(net_b), fused=True)
+    ours = _TracedAdam(ours_opt)
+    for k in range(6):
+        x = torch.randn(16, 5)
+        if k == 3:  # a scheduled rate changes values, not the traced graph
+            for opt in (torch_adam, ours_opt):
+                opt.param_groups[1]["lr"] = 1e-3
+        torch_adam.zero_grad()
+        net_a(x).pow(2).mean().backward()
+        torch_adam.step()
+        ours.step(net_b(x).pow(2).mean(), ours.state())
+    for a, b in zip(net_a.parameters(), net_b.parameters(), strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)  # float rounding
+    # the state is the optimiser's own: torch's Adam resumes from it
+    state = ours_opt.state_dict()
+    torch.testing.assert_close(
+        state["state"][0]["exp_avg"], torch_adam.state_dict()["state"][0]["exp_avg"]
+    )
+    assert float(state["state"][0]["step"]) == 6
+
+
+def test_compile_refuses_what_it_cannot_trace(cache, tmp_path):
+    trainer = Trainer(_config(cache, tmp_path, "gcsl"), log=lambda *_: None)
+    loss = trainer.algorithm.loss
+    sgd = torch.optim.SGD(loss.parameters(), lr=0.1)
+    with pytest.raises(ValueError, match="torch.optim.Adam"):
+        UpdateStep(loss, sgd, compile=True)
+    decay = torch.optim.Adam(loss.parameters(), lr=0.1, weight_decay=0.01)
+    with pytest.raises(ValueError, match="weight_decay"):
+        UpdateStep(loss, decay, compile=True)
 
 
 def test_the_packed_storage_gives_the_plain_storages_batches(cache, tmp_path):

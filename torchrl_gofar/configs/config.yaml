@@ -28,7 +28,7 @@ num_threads: 1
 # log window, evaluation and checkpoint; null: non-finite only). docs/reliability.md
 divergence_bound: 1.0e+6
 precision: fp32            # fp32 | bf16 (autocast for the network calls; weights stay fp32)
-compile: false             # torch.compile each loss's forward + backward (docs/performance.md)
+compile: false             # torch.compile the whole update as one graph (docs/performance.md)
 lr_schedule: constant      # constant | cosine | linear: every learning rate decays to 0 at `updates`
 
 dataset:

@@ -17,13 +17,18 @@ which is the public GoFAR code's order (its discriminator is trained before the
 value and policy update of the same cycle, and the reward is read from it
 afterwards). ``docs/gofar_loss.md`` shows the hand-written loop this wraps.
 
-``compile=True`` compiles each loss's forward *and* backward (one region for
-the discriminator, one for the main loss; ``torch.compile`` graph-breaks at
-``backward()`` and compiles both sides with AOTAutograd), while sampling and
-the fused Adam steps stay eager: the replay buffer's lock and storage length
-are opaque to the compiler, and a compiled optimiser step would recompile at
-every change of a scheduled learning rate. ``precision="bf16"`` runs the
-losses under ``torch.autocast`` (weights, optimiser state and the loss
+``compile=True`` compiles the whole update into one graph (``fullgraph=True``:
+zero graph breaks): the losses' forwards, their gradients
+(``torch.autograd.grad``, traced), the Adam steps and the target lerp. The
+optimiser step inside the graph is Adam's arithmetic written as tensor ops on
+the optimiser's own state (``exp_avg``, ``exp_avg_sq``, ``step``, so
+``optimizer.state_dict()`` checkpoints stay valid) with the learning rates as
+tensors (a scheduled rate does not recompile); ``torch.optim.Adam.step`` itself
+graph-breaks (``torch._dynamo.graph_break()`` in torch.optim). The eager step
+uses torch's fused Adam; both give the same update to float rounding
+(``tests/test_update_step.py``). Sampling stays eager: the replay buffer's
+lock and storage length are opaque to the compiler. ``precision="bf16"`` runs
+the losses under ``torch.autocast`` (weights, optimiser state and the loss
 arithmetic stay float32: the library's networks hand float32 back).
 
 No host synchronisation happens in a step: the statistics come back as
@@ -33,6 +38,7 @@ detached device tensors, read by the caller when it chooses.
 from __future__ import annotations
 
 import contextlib
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -104,7 +110,9 @@ class UpdateStep:
         lr_schedule: called as ``lr_schedule(update)`` before the optimiser
             steps of that update (e.g. to set scheduled learning rates).
         precision: ``"fp32"`` or ``"bf16"`` (autocast around the losses).
-        compile: compile each loss's forward and backward with ``torch.compile``.
+        compile: compile the whole update (losses, gradients, Adam steps, target lerp)
+            into one graph with ``torch.compile(fullgraph=True)``; needs ``torch.optim.Adam``
+            optimisers (no weight decay, amsgrad or maximize) and a TorchRL ``SoftUpdate``.
         loss_bound: every ``loss*`` statistic of every update is watched on the
             device (no host sync): a non-finite value, or one whose magnitude
             exceeds this bound (``None``: only non-finite ones), is recorded
@@ -180,21 +188,25 @@ class UpdateStep:
             # autocast runs the matmuls in bfloat16; the networks hand float32 back, so
             # the losses' arithmetic (residuals, squares, log-sum-exp) stays float32
             _float_outputs(loss, discriminator_loss, reward)
-        self._main = self._main_backward
-        self._discriminator = self._discriminator_backward
         # with CUDA graphs a compiled call's outputs live in the graph's buffers, which the
         # next replay overwrites: the statistics are cloned out
         self._clone_stats = bool(compile) and self.device.type == "cuda"
         if compile:
+            self._adam = _TracedAdam(optimizer)
+            self._discriminator_adam = (
+                _TracedAdam(discriminator_optimizer) if discriminator_loss is not None else None
+            )
+            self._target_pairs = _target_pairs(target_updater)
             # fallback_random: the losses' random draws (the penalty's interpolates, AM's
             # random actions) come from torch's generator as in eager mode, not from
             # inductor's own, so a compiled run draws what an eager one draws. On a GPU
             # the graphs are replayed as CUDA graphs (mode="reduce-overhead"'s option);
             # NOT yet run on a GPU (docs/performance.md)
             options = {"fallback_random": True, "triton.cudagraphs": self._clone_stats}
-            self._main = torch.compile(self._main_backward, dynamic=False, options=options)
-            self._discriminator = torch.compile(
-                self._discriminator_backward, dynamic=False, options=options
+            kw = {"fullgraph": True, "dynamic": False, "options": options}
+            self._compiled_update = torch.compile(_own_code(self._traced_update), **kw)
+            self._compiled_discriminator = torch.compile(
+                _own_code(self._traced_discriminator), **kw
             )
         self._last_discriminator: dict[str, Tensor] | None = None
         if loss_bound is not None and not loss_bound > 0:
@@ -246,33 +258,72 @@ class UpdateStep:
 
     # autocast's cache of bfloat16 weight copies lives inside each ``with`` block, which
     # closes before backward and the optimiser step: no forward sees pre-step weights
-    def _discriminator_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+    def _discriminator_terms(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
         with autocast_context(self.precision, self.device):
             out = self.discriminator_loss(batch)
-            total = _loss_terms(out, ())
-        total.backward()
-        return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+            return out, _loss_terms(out, ())
 
-    def _main_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+    def _main_terms(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
         with autocast_context(self.precision, self.device):
             if self.reward is not None:
                 with torch.no_grad():
                     batch = self.reward(batch)
             out = self.loss(batch)
-            total = _loss_terms(out, self.exclude_terms)
+            return out, _loss_terms(out, self.exclude_terms)
+
+    # the eager step: backward, then the optimiser's own step (by the caller)
+    def _discriminator_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+        out, total = self._discriminator_terms(batch)
         total.backward()
-        return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+        return _scalars(out)
+
+    def _main_backward(self, batch: TensorDictBase) -> dict[str, Tensor]:
+        out, total = self._main_terms(batch)
+        total.backward()
+        return _scalars(out)
+
+    # the compiled step: one graph per (discriminator step?, target lerp?) combination
+    def _traced_discriminator(
+        self, batch: TensorDictBase, state: list[list[Tensor]]
+    ) -> dict[str, Tensor]:
+        out, total = self._discriminator_terms(batch.copy())
+        self._discriminator_adam.step(total, state)
+        return _scalars(out)
+
+    def _traced_update(
+        self,
+        batch: TensorDictBase,
+        state: list[list[Tensor]],
+        discriminator_state: list[list[Tensor]] | None,
+        target_lerp: bool,
+    ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
+        # what a loss writes into its input (TorchRL's IQL / CQL write their actions'
+        # distribution parameters) stays in the copy: no graph output, nothing to backward twice
+        batch = batch.copy()
+        disc = None
+        if discriminator_state is not None:
+            disc = self._traced_discriminator(batch, discriminator_state)
+        out, total = self._main_terms(batch)
+        self._adam.step(total, state)
+        if target_lerp:
+            with torch.no_grad():
+                for source, target, weight in self._target_pairs:
+                    target.lerp_(source, weight)
+        return _scalars(out), disc
 
     def discriminator_update(self, batch: TensorDictBase) -> dict[str, Tensor] | None:
         """One discriminator step on ``batch``; its statistics (``None`` without one)."""
         if self.discriminator_loss is None:
             return None
-        opt = self.discriminator_optimizer
-        opt.zero_grad(set_to_none=True)
-        stats = self._discriminator(batch)
-        opt.step()
-        if self._clone_stats:
-            stats = {k: v.clone() for k, v in stats.items()}
+        if self.compiled:
+            with torch._dynamo.config.patch(trace_autograd_ops=True):
+                stats = self._compiled_discriminator(batch, self._discriminator_adam.state())
+            stats = _cloned(stats) if self._clone_stats else stats
+        else:
+            opt = self.discriminator_optimizer
+            opt.zero_grad(set_to_none=True)
+            stats = self._discriminator_backward(batch)
+            opt.step()
         self._last_discriminator = stats
         return stats
 
@@ -285,16 +336,24 @@ class UpdateStep:
         """
         if self.lr_schedule is not None:
             self.lr_schedule(update)
-        if self.discriminator_cycle is None:
-            self.discriminator_update(batch)
+        lerp = self.target_updater is not None and (update + 1) % self.target_update_every == 0
+        interleaved = self.discriminator_loss is not None and self.discriminator_cycle is None
+        if self.compiled:
+            disc_state = self._discriminator_adam.state() if interleaved else None
+            with torch._dynamo.config.patch(trace_autograd_ops=True):
+                stats, disc = self._compiled_update(batch, self._adam.state(), disc_state, lerp)
+            if self._clone_stats:
+                stats, disc = _cloned(stats), disc and _cloned(disc)
+            self._last_discriminator = disc if interleaved else self._last_discriminator
+        else:
+            if interleaved:
+                self.discriminator_update(batch)
+            self.optimizer.zero_grad(set_to_none=True)
+            stats = self._main_backward(batch)
+            self.optimizer.step()
+            if lerp:
+                self.target_updater.step()
         disc = self._last_discriminator
-        self.optimizer.zero_grad(set_to_none=True)
-        stats = self._main(batch)
-        self.optimizer.step()
-        if self._clone_stats:
-            stats = {k: v.clone() for k, v in stats.items()}
-        if self.target_updater is not None and (update + 1) % self.target_update_every == 0:
-            self.target_updater.step()
         if disc is not None:
             stats = {**stats, **{f"discriminator/{k}": v for k, v in disc.items()}}
         self._watch(stats, update)
@@ -345,6 +404,121 @@ class UpdateStep:
         for _ in range(self.discriminator_due(update)):
             self.discriminator_update(self.sample())
         return self.update(self.sample(), update)
+
+
+def _own_code(method: Callable) -> Callable:
+    """The bound ``method`` with a code object of its own.
+
+    ``torch.compile`` keeps its graphs per code object, guarded on ``self``: every
+    ``UpdateStep`` in a process (stacked seeds, tests) would share one cache and
+    reach its recompile limit, which ``fullgraph=True`` turns into an error.
+    """
+    f = method.__func__
+    fresh = types.FunctionType(
+        f.__code__.replace(), f.__globals__, f.__name__, f.__defaults__, f.__closure__
+    )
+    return types.MethodType(fresh, method.__self__)
+
+
+def _scalars(out: TensorDictBase) -> dict[str, Tensor]:
+    return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+
+
+def _cloned(stats: dict[str, Tensor]) -> dict[str, Tensor]:
+    return {k: v.clone() for k, v in stats.items()}
+
+
+class _TracedAdam:
+    """``torch.optim.Adam``'s update as tensor ops on the optimiser's own state.
+
+    What the compiled step runs in place of ``optimizer.step()`` (which breaks
+    the graph): the same arithmetic as torch's Adam (``exp_avg`` lerped to the
+    gradient, ``exp_avg_sq`` by ``beta2``, bias corrections from the per-tensor
+    ``step``, ``lr / (1 - beta1^t) * exp_avg / (sqrt(exp_avg_sq / (1 - beta2^t)) + eps)``),
+    on the tensors ``optimizer.state`` holds, so the optimiser's ``state_dict``
+    checkpoints and resumes either step. The learning rates are tensors refreshed
+    from the parameter groups at every call (a schedule changes values, not the graph).
+    """
+
+    def __init__(self, optimizer: torch.optim.Optimizer) -> None:
+        if type(optimizer) is not torch.optim.Adam:
+            raise ValueError(
+                "compile=True compiles the optimiser step as Adam's arithmetic and needs a "
+                f"torch.optim.Adam; got {type(optimizer).__name__} (use compile=False)."
+            )
+        for group in optimizer.param_groups:
+            unsupported = {
+                k: group[k]
+                for k in ("weight_decay", "amsgrad", "maximize", "differentiable")
+                if group.get(k)
+            }
+            if unsupported:
+                raise ValueError(f"compile=True supports plain Adam only; got {unsupported}.")
+        self.optimizer = optimizer
+        self.params = [[p for p in g["params"] if p.requires_grad] for g in optimizer.param_groups]
+        device = self.params[0][0].device
+        self.lrs = [torch.tensor(float(g["lr"]), device=device) for g in optimizer.param_groups]
+
+    def state(self) -> list[list[Tensor]]:
+        """Per group: the learning rate, then (step, exp_avg, exp_avg_sq) of each parameter
+        (created as torch's Adam creates them, on first use)."""
+        out = []
+        for lr, group, params in zip(
+            self.lrs, self.optimizer.param_groups, self.params, strict=True
+        ):
+            lr.fill_(float(group["lr"]))
+            tensors = [lr]
+            for p in params:
+                st = self.optimizer.state[p]
+                if not st:
+                    st["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                    st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                tensors += [st["step"], st["exp_avg"], st["exp_avg_sq"]]
+            out.append(tensors)
+        return out
+
+    def step(self, total: Tensor, state: list[list[Tensor]]) -> None:
+        flat = [p for params in self.params for p in params]
+        grads = iter(torch.autograd.grad(total, flat, allow_unused=True))
+        for group, params, tensors in zip(
+            self.optimizer.param_groups, self.params, state, strict=True
+        ):
+            beta1, beta2 = group["betas"]
+            lr = tensors[0]
+            with torch.no_grad():
+                for i, p in enumerate(params):
+                    grad = next(grads)
+                    if grad is None:  # torch's Adam skips a parameter without a gradient
+                        continue
+                    step, exp_avg, exp_avg_sq = tensors[1 + 3 * i : 4 + 3 * i]
+                    step.add_(1)
+                    exp_avg.lerp_(grad, 1 - beta1)
+                    exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+                    bias1 = 1 - beta1**step
+                    bias2 = (1 - beta2**step).sqrt()
+                    denom = (exp_avg_sq.sqrt() / bias2).add_(group["eps"])
+                    p.sub_((lr / bias1) * exp_avg / denom)
+
+
+def _target_pairs(updater: Any) -> list[tuple[Tensor, Tensor, float]]:
+    """``(source, target, weight)`` per leaf of a TorchRL SoftUpdate (its ``lerp_``)."""
+    if updater is None:
+        return []
+    if not isinstance(updater, SoftUpdate):
+        raise ValueError(
+            "compile=True lerps the targets inside the compiled step and needs a TorchRL "
+            f"SoftUpdate; got {type(updater).__name__} (use compile=False)."
+        )
+    pairs = []
+    for key, source in updater._sources.items():
+        target = updater._targets.get(f"target_{key}")
+        if isinstance(source, Tensor):
+            pairs.append((source, target, 1 - updater.eps))
+            continue
+        for leaf in source.keys(True, True):
+            pairs.append((source.get(leaf), target.get(leaf), 1 - updater.eps))
+    return pairs
 
 
 def _float_outputs(*modules: nn.Module | None) -> None:
