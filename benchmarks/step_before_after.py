@@ -6,8 +6,9 @@ The "before" side is the plain-tensor fast path as it was at commit 95e9283
 (``torchrl_gofar/training/fast*.py``, deleted by issue 31), extracted from git
 into a temporary package (``legacy_fast``) and run on today's losses and
 trainer, which it drives through their weights; the "after" side is today's
-``Trainer.stepper`` (``UpdateStep``). Variants alternate for 3 rounds of 30
-updates after a warm-up that pays compilation; the table gives the median
+``Trainer.stepper`` (``UpdateStep``). Variants alternate for ``--rounds`` rounds of 30
+updates after a 25-update warm-up that pays compilation (both compiled graphs: with and
+without the target lerp); the table gives the median
 (member-)updates/s and the range, with the load average seen.
 """
 
@@ -53,6 +54,7 @@ parser.add_argument("--algorithm", default="gofar")
 parser.add_argument("--legacy-commit", default="95e9283")
 parser.add_argument("--compile", action="store_true")
 parser.add_argument("--stacked", action="store_true")
+parser.add_argument("--rounds", type=int, default=3)
 args = parser.parse_args()
 sys.path.insert(0, str(extract_legacy(args.legacy_commit)))
 sys.path.insert(0, str(HERE))
@@ -202,11 +204,12 @@ def main() -> None:
         ]
     for v in variants:
         start = time.perf_counter()
-        v.run(10)
+        # 25 updates: past the first target lerp (update 19), whose compiled graph is its own
+        v.run(25)
         print(f"warm-up {v.name}: {time.perf_counter() - start:.1f} s", flush=True)
     rates: dict[str, list[float]] = {v.name: [] for v in variants}
     loads = []
-    for r in range(3):
+    for r in range(args.rounds):
         for v in variants:
             loads.append(os.getloadavg()[0])
             start = time.perf_counter()
@@ -215,7 +218,7 @@ def main() -> None:
         print("round", r, {k: round(x[-1], 2) for k, x in rates.items()}, flush=True)
     print(
         f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
-        f"{torch.__version__}, 1 thread, {ALG}, FetchPush shapes ({DATA}), batch 512, 3 rounds "
+        f"{torch.__version__}, 1 thread, {ALG}, FetchPush shapes ({DATA}), batch 512, {args.rounds} rounds "
         f"x 30 updates interleaved, load avg {min(loads):.2f}-{max(loads):.2f}\n"
     )
     print("| variant | (member-)updates/s, median (range) |")
