@@ -40,8 +40,8 @@ RANKS = {
     "_ray": 2,
     "evaluation": 3,
     "data": 3,
-    "online": 4,
     "training": 5,
+    "online": 5.5,  # online DDPG+HER: trains through training's UpdateStep
     "planning": 6,
     "reports": 6,
     "tune": 6,
