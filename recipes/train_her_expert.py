@@ -6,6 +6,16 @@
     # or a fixed budget of env steps (5000 steps = one HER "epoch" of 50 cycles)
     python recipes/train_her_expert.py --task FetchReach --steps 5000 --out experts/FetchReach.pt
 
+    # a long run in chunks: the training state is saved every 50k env steps and at the
+    # end of each call; the same command continues it (until --steps in all)
+    python recipes/train_her_expert.py --task FetchPush --steps 2000000 --minutes 60 \
+        --state-every 50000 --resume --out runs/her_experts/FetchPush/expert.pt
+
+The updates are compiled and run in bf16 by default (``--no-compile``,
+``--precision fp32`` for the eager float32 step); the exploration episodes
+are stepped directly on the gymnasium envs where the task allows it
+(``--collector``). See docs/online_her.md for what each costs.
+
 The checkpoint (``--out``) is rewritten at every evaluation and at the end; the
 one with the best evaluation success so far is kept next to it as
 ``<stem>.best.pt``. At the end both are evaluated on ``--final-episodes``
@@ -52,6 +62,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-envs", type=int, default=2)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--updates-per-cycle", type=int, default=40)
+    parser.add_argument(
+        "--target-update-every",
+        type=int,
+        default=None,
+        help="updates between soft target updates (default: once per cycle, HER's)",
+    )
     parser.add_argument("--buffer-size", type=int, default=1_000_000)
     parser.add_argument("--relabel-ratio", type=float, default=0.8)
     parser.add_argument("--gamma", type=float, default=0.98)
@@ -66,6 +82,23 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--final-episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="compile each update whole (a minute of compilation at the start)",
+    )
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
+    parser.add_argument("--collector", choices=("auto", "gym", "torchrl"), default="auto")
+    parser.add_argument(
+        "--state-every",
+        type=int,
+        default=None,
+        help="save the resumable training state (<stem>.state.pt) every this many env steps",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue from <stem>.state.pt if it exists"
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     task = get_task(args.task)  # clear error listing the tasks
@@ -96,6 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
         num_envs=args.num_envs,
         batch_size=args.batch_size,
         updates_per_cycle=args.updates_per_cycle,
+        target_update_every=args.target_update_every,
         buffer_size=args.buffer_size,
         relabel_ratio=args.relabel_ratio,
         gamma=args.gamma,
@@ -110,11 +144,17 @@ def main(argv: list[str] | None = None) -> dict:
         seed=args.seed,
         checkpoint_path=args.out,
         progress=not args.no_progress,
+        compile=args.compile,
+        precision=args.precision,
+        collector=args.collector,
+        resume=args.resume,
+        state_every=args.state_every,
     )
     train_s = time.perf_counter() - start
     print(
         f"trained {task.name}: {history['env_steps'][-1]} env steps, "
-        f"{history['updates'][-1]} updates in {train_s / 60:.1f} min"
+        f"{history['updates'][-1]} updates ({history['wall_s'][-1] / 60:.1f} min in all; "
+        f"this call {train_s / 60:.1f} min)"
     )
     for step, success in zip(history["env_steps"], history["success_rate"], strict=True):
         print(f"  eval at {step:>8d} steps: success {success:.2f}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import pickle
 
 import pytest
@@ -330,3 +331,220 @@ def test_fetch_reach_end_to_end(tmp_path):
     assert res.summary()["success_rate"] == pytest.approx(history["success_rate"][-1])
     ds = collect(TASK, HERPolicyFactory(ckpt), num_episodes=2, num_workers=0, progress=False)
     assert ds.num_transitions == 100
+
+
+# --------------------------------------------------------------------------- the faster trainer
+
+
+def _flags_only_at_last_step(td: TensorDict) -> bool:
+    done = td["next", "done"].squeeze(-1)
+    return bool(done[:, -1].all()) and not bool(done[:, :-1].any())
+
+
+def test_gym_collector_gives_rollouts_of_the_torchrl_layout():
+    from torchrl_gofar.envs import make_env
+    from torchrl_gofar.online.collector import GymGoalCollector, TorchRLCollector, make_collector
+
+    task = get_task(TASK)
+    gen = torch.Generator().manual_seed(0)
+
+    def act(obs, goal):  # a fixed random policy on tensors
+        assert obs.shape == (3, OBS) and goal.shape == (3, GOAL)
+        return torch.rand(3, ACT, generator=gen) * 2 - 1
+
+    fast = make_collector(task, "auto", num_envs=3, seed=5, act=act, policy=None)
+    assert isinstance(fast, GymGoalCollector)
+    ref_env = make_env(TASK, num_envs=3, seed=5)
+    ref = ref_env.rollout(task.max_steps, break_when_any_done=False)
+    ref_env.close()
+    episodes = [fast.rollout(), fast.rollout()]
+    for got in episodes:
+        assert got.batch_size == ref.batch_size == torch.Size([3, task.max_steps])
+        stored = EpisodeReplayBuffer(TASK, 1000).data.keys(True, True)
+        for key in stored:
+            if key in ("episode", "step"):
+                continue
+            assert got.get(key).shape == ref.get(key).shape, key
+            assert got.get(key).dtype == ref.get(key).dtype, key
+        assert _flags_only_at_last_step(got) and not got["next", "terminated"].any()
+        # the env's own reward and success are the task's functions of the next goals
+        nxt = got["next"]
+        assert torch.equal(
+            nxt["reward"].squeeze(-1), task.reward_fn(nxt["achieved_goal"], nxt["desired_goal"])
+        )
+        assert torch.equal(
+            nxt["is_success"].squeeze(-1),
+            task.success_fn(nxt["achieved_goal"], nxt["desired_goal"]),
+        )
+        # time order: the next state of step t is the state of step t + 1
+        assert torch.equal(got["next", "observation"][:, :-1], got["observation"][:, 1:])
+        assert torch.equal(got["action"], got["action"].clamp(-1, 1))
+    # three distinct envs, new goals each episode
+    goals = torch.stack([e["desired_goal"][:, 0] for e in episodes])
+    assert len({tuple(g.tolist()) for g in goals.reshape(-1, GOAL)}) == 6
+    # the same seed and actions give the same episodes
+    gen.manual_seed(0)
+    again = make_collector(task, "gym", num_envs=3, seed=5, act=act, policy=None)
+    assert (again.rollout() == episodes[0]).all()
+    fast.close(), again.close()
+    # the TorchRL collector: any task; a task without a gymnasium env refuses "gym"
+    slow = make_collector(task, "torchrl", num_envs=2, seed=0, act=act, policy=_zero_policy())
+    assert isinstance(slow, TorchRLCollector) and _flags_only_at_last_step(slow.rollout())
+    slow.close()
+
+
+def _zero_policy():
+    from tensordict.nn import TensorDictModule
+
+    class Zero(torch.nn.Module):
+        def forward(self, obs):
+            return torch.zeros(*obs.shape[:-1], ACT)
+
+    return TensorDictModule(Zero(), ["observation"], ["action"])
+
+
+def test_updates_are_the_eager_ddpg_her_steps_with_one_target_update_per_cycle():
+    """HERLearner.update (UpdateStep) = the hand-written loop: sample, normalise, loss,
+    backward, Adam, and the soft target update after every target_update_every-th update."""
+    from torchrl_gofar.online.learner import make_learner
+
+    task = get_task(TASK)
+
+    def learner(seed=0):
+        torch.manual_seed(seed)
+        kw = dict(hidden=(16, 16), gamma=0.98, clip_target=True, action_l2=1.0, tau=0.05)
+        return make_learner(
+            task,
+            **kw,
+            lr=1e-3,
+            actor_lr=None,
+            max_action=1.0,
+            device=torch.device("cpu"),
+            target_update_every=3,
+        )
+
+    ours, ref = learner(), learner()
+    gen = torch.Generator().manual_seed(3)
+    buf = EpisodeReplayBuffer(TASK, 500, batch_size=32, generator=gen)
+    buf.extend(_episodes([0, 1], 50))
+    for lrn in (ours, ref):
+        lrn.normalizer.update(buf.data["observation"][:100], buf.data["desired_goal"][:100])
+    state = gen.get_state()
+    out = ours.update(buf, 6, first=0)
+    gen.set_state(state)
+    batches = buf.sample(6 * 32)
+    ref.normalizer(batches)
+    ref.normalizer(batches["next"])
+    for i in range(6):
+        res = ref.loss(batches[i * 32 : (i + 1) * 32])
+        total = res["loss_actor"] + res["loss_value"] + res["loss_action_l2"]
+        ref.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        ref.optimizer.step()
+        if (i + 1) % 3 == 0:
+            ref.target_updater.step()
+    assert torch.allclose(out["loss_value"], res["loss_value"], atol=1e-6)
+    assert torch.allclose(out["q_mean"], res["pred_value"].mean(), atol=1e-6)
+    for (key, a), b in zip(
+        ours.loss.state_dict().items(), ref.loss.state_dict().values(), strict=True
+    ):
+        assert torch.allclose(a, b, atol=1e-6), key
+    assert ours.update(buf, 0) is None
+
+
+def test_resume_continues_the_run_exactly(tmp_path):
+    """A run stopped half-way and resumed from its training state ends with the same
+    weights, normaliser, optimiser and buffer as the run without the stop (the buffer
+    wraps around on the way)."""
+    kw = dict(
+        total_steps=600,
+        hidden=(16,),
+        updates_per_cycle=5,
+        buffer_size=350,
+        eval_every=200,
+        eval_episodes=2,
+        seed=4,
+        progress=False,
+        state_every=200,
+    )
+    _, whole = train_ddpg_her(TASK, checkpoint_path=tmp_path / "a.pt", **kw)
+    _, first = train_ddpg_her(TASK, checkpoint_path=tmp_path / "b.pt", **{**kw, "total_steps": 300})
+    assert first["env_steps"][-1] == 300
+    _, rest = train_ddpg_her(TASK, checkpoint_path=tmp_path / "b.pt", resume=True, **kw)
+    a = torch.load(tmp_path / "a.state.pt", weights_only=True)
+    b = torch.load(tmp_path / "b.state.pt", weights_only=True)
+    assert a["counters"]["env_steps"] == b["counters"]["env_steps"] == 600
+    for part in ("loss", "normalizer"):
+        for key, value in a[part].items():
+            assert torch.equal(value, b[part][key]), (part, key)
+    for key, value in a["buffer"]["rows"].items():
+        assert torch.equal(value, b["buffer"]["rows"][key]), key
+    opt_a, opt_b = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert all(torch.equal(opt_a[i]["exp_avg_sq"], opt_b[i]["exp_avg_sq"]) for i in opt_a)
+    # the resumed history continues the first call's (which evaluated at its end, 300)
+    assert rest["env_steps"] == [200, 300, 400, 600] and whole["env_steps"] == [200, 400, 600]
+    assert rest["success_rate"][-1] == whole["success_rate"][-1]
+    assert rest["wall_s"] == sorted(rest["wall_s"])
+    # the policy checkpoint is the version-1 file it always was
+    assert torch.equal(
+        load_her_policy(tmp_path / "a.pt")(_random_td())["action"],
+        load_her_policy(tmp_path / "b.pt")(_random_td())["action"],
+    )
+    # a state of other settings is refused, naming them; resuming needs a checkpoint path
+    with pytest.raises(ValueError, match="lr: saved 0.001, now 0.002"):
+        train_ddpg_her(TASK, checkpoint_path=tmp_path / "b.pt", resume=True, **{**kw, "lr": 2e-3})
+    with pytest.raises(ValueError, match="checkpoint_path"):
+        train_ddpg_her(TASK, resume=True, total_steps=100)
+    (tmp_path / "c.state.pt").write_bytes(b"not a state")
+    with pytest.raises(ValueError, match="not a readable"):
+        train_ddpg_her(TASK, checkpoint_path=tmp_path / "c.pt", resume=True, **kw)
+
+
+@pytest.mark.slow
+def test_compiled_bf16_trainer_runs_and_resumes(tmp_path):
+    """compile=True, precision="bf16": the recipe's default path trains and resumes."""
+    kw = dict(
+        total_steps=200,
+        hidden=(16,),
+        updates_per_cycle=3,
+        buffer_size=1000,
+        eval_episodes=0,
+        progress=False,
+        compile=True,
+        precision="bf16",
+        state_every=100,
+    )
+    _, history = train_ddpg_her(TASK, checkpoint_path=tmp_path / "x.pt", **kw)
+    assert history["updates"] == [6] and history["config"]["precision"] == "bf16"
+    assert all(math.isfinite(v) for v in history["loss_value"])
+    _, more = train_ddpg_her(
+        TASK, checkpoint_path=tmp_path / "x.pt", resume=True, **{**kw, "total_steps": 300}
+    )
+    assert more["updates"] == [6, 9]
+
+
+@pytest.mark.slow  # two recipe processes (imports and a FetchReach run each): 28 s
+def test_recipe_trains_resumes_and_reports(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "train_her_expert.py"
+    out = tmp_path / "r" / "FetchReach.pt"
+    args = [sys.executable, str(recipe), "--task", TASK, "--out", str(out), "--steps", "200"]
+    args += ["--hidden", "16", "--updates-per-cycle", "2", "--buffer-size", "1000"]
+    args += ["--eval-every", "100", "--eval-episodes", "2", "--final-episodes", "2"]
+    args += ["--no-compile", "--precision", "fp32", "--state-every", "100", "--no-progress"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    again = subprocess.run(
+        [*args[: args.index("200")], "300", *args[args.index("200") + 1 :], "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stderr
+    records = [json.loads(x) for x in again.stdout.splitlines() if x.startswith("{")]
+    assert records[0]["env_steps"] == 300 and records[0]["updates"] == 6
+    assert out.with_name("FetchReach.state.pt").exists()

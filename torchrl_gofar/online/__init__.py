@@ -13,8 +13,11 @@ online with DDPG (Lillicrap et al., 2016) and hindsight experience replay
   :func:`return_bounds` and HER's action penalty), ``SoftUpdate`` and Adam;
 * :mod:`~torchrl_gofar.online.policy`: :class:`HERExploration` and the
   ``normaliser -> actor`` policy;
+* :mod:`~torchrl_gofar.online.collector`: the exploration rollouts,
+  :class:`GymGoalCollector` (the gymnasium envs stepped directly, one batched
+  policy call per step) or :class:`TorchRLCollector` (``env.rollout``);
 * :mod:`~torchrl_gofar.online.checkpoint`: checkpoints, :func:`load_her_policy`
-  and :class:`HERPolicyFactory`;
+  and :class:`HERPolicyFactory`, and the resumable training state;
 * :mod:`~torchrl_gofar.online.config`: :class:`DDPGHERSettings`, the loop's
   settings;
 * :mod:`~torchrl_gofar.online.loop`: :func:`train_ddpg_her`, the loop.
@@ -30,8 +33,11 @@ from torchrl_gofar.online.checkpoint import (
     best_checkpoint_path,
     load_her_checkpoint,
     load_her_policy,
+    load_her_state,
     save_her_checkpoint,
+    state_checkpoint_path,
 )
+from torchrl_gofar.online.collector import GymGoalCollector, TorchRLCollector
 from torchrl_gofar.online.config import DDPGHERSettings
 from torchrl_gofar.online.episode_buffer import EpisodeReplayBuffer
 from torchrl_gofar.online.learner import HERLearner, return_bounds
@@ -43,15 +49,19 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "DDPGHERSettings",
     "EpisodeReplayBuffer",
+    "GymGoalCollector",
     "HERExploration",
     "HERLearner",
     "HERPolicyFactory",
+    "TorchRLCollector",
     "best_checkpoint_path",
     "load_her_checkpoint",
     "load_her_policy",
+    "load_her_state",
     "make_her_policy",
     "return_bounds",
     "save_her_checkpoint",
+    "state_checkpoint_path",
     "train_ddpg_her",
     "train_from_settings",
 ]

@@ -6,6 +6,14 @@ the run's ``config`` (:func:`training_config`) and an ``extra`` dict written
 by the loop. :func:`load_her_policy` and :class:`HERPolicyFactory` turn one
 into a TorchRL policy for :func:`~torchrl_gofar.data.collect` and
 :func:`~torchrl_gofar.evaluation.evaluate`.
+
+A run's *training state* (format ``"torchrl_gofar.online_her.state"``,
+version 1; :func:`save_her_state` / :func:`load_her_state`, at
+:func:`state_checkpoint_path`) is a second, larger file: networks with their
+targets, Adam's moments, normaliser, the buffer's filled rows, every random
+generator's state and the loop's counters and history, from which
+``train_ddpg_her(..., resume=True)`` continues the run. Both load with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -33,12 +41,22 @@ __all__ = [
     "load_her_policy",
     "save_her_checkpoint",
     "training_config",
+    "STATE_FORMAT",
+    "STATE_VERSION",
+    "load_her_state",
+    "save_her_state",
+    "state_checkpoint_path",
 ]
 
 # a name written into and checked in every file (no class path: the files hold only
 # tensors and plain data); it predates the torchrl_gofar.online package, files keep it
 CHECKPOINT_FORMAT = "torchrl_gofar.online_her"
 CHECKPOINT_VERSION = 1
+#: the resumable training state (a separate file: it holds the replay buffer)
+STATE_FORMAT = "torchrl_gofar.online_her.state"
+STATE_VERSION = 1
+#: config entries a resumed run may change (they do not change what is learned)
+RESUMABLE_CHANGES = ("versions", "eval_episodes", "compile", "precision")
 
 
 def training_config(
@@ -77,10 +95,13 @@ def training_config(
         "random_eps": s.random_eps,
         "action_l2": s.action_l2,
         "updates_per_cycle": s.updates_per_cycle,
+        "target_update_every": s.target_update_every or s.updates_per_cycle,
         "num_envs": s.num_envs,
         "seed": s.seed,
         "eval_seed": eval_seed,
         "eval_episodes": s.eval_episodes,
+        "compile": bool(s.compile),
+        "precision": s.precision,
         "versions": {"torch": str(torch.__version__), "torchrl": _version("torchrl")},
     }
 
@@ -138,13 +159,7 @@ def load_her_checkpoint(path: str | os.PathLike, *, map_location: Any = "cpu") -
         raise ValueError(
             f"{path} is not a readable {CHECKPOINT_FORMAT} checkpoint: {err}"
         ) from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint.")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{path}: checkpoint version {state.get('version')} is not supported "
-            f"(this package reads version {CHECKPOINT_VERSION})."
-        )
+    _check_format(state, path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "checkpoint")
     return state
 
 
@@ -217,3 +232,53 @@ class HERPolicyFactory:
     def __repr__(self) -> str:
         args = "".join(f", {k}={v!r}" for k, v in self.kwargs.items())
         return f"DDPG+HER expert ({self.path}{args})"
+
+
+def state_checkpoint_path(path: str | os.PathLike) -> Path:
+    """Where the resumable training state of ``path`` goes: ``<stem>.state<suffix>``."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}.state{p.suffix}")
+
+
+def save_her_state(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Write a training state (plain containers of tensors and numbers) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save({"format": STATE_FORMAT, "version": STATE_VERSION, **state}, tmp)
+    return path
+
+
+def load_her_state(path: str | os.PathLike, config: dict[str, Any]) -> dict[str, Any]:
+    """Read a training state and check that it belongs to a run of ``config``.
+
+    Raises ``ValueError`` for another file, another version, or a run whose
+    config differs (beyond :data:`RESUMABLE_CHANGES`), naming the differences.
+    """
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(f"{path} is not a readable {STATE_FORMAT} file: {first}") from None
+    _check_format(state, path, STATE_FORMAT, STATE_VERSION, "training state")
+    saved = state["config"]
+    diff = {
+        k: (saved.get(k), config.get(k))
+        for k in sorted(set(saved) | set(config))
+        if k not in RESUMABLE_CHANGES and saved.get(k) != config.get(k)
+    }
+    if diff:
+        shown = ", ".join(f"{k}: saved {a!r}, now {b!r}" for k, (a, b) in diff.items())
+        raise ValueError(f"{path} is the state of another run ({shown}); resume with its settings.")
+    return state
+
+
+def _check_format(state: Any, path: Any, fmt: str, version: int, what: str) -> None:
+    """Refuse a file that is not ``fmt`` at ``version`` (one clear error naming both)."""
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        raise ValueError(f"{path} is not a {fmt} {what}.")
+    if state.get("version") != version:
+        raise ValueError(
+            f"{path}: {what} version {state.get('version')} is not supported "
+            f"(this package reads version {version})."
+        )

@@ -50,6 +50,7 @@ class DDPGHERSettings:
     random_eps: float = 0.3
     action_l2: float = 1.0
     updates_per_cycle: int = 40
+    target_update_every: int | None = None
     hidden: Sequence[int] = (256, 256, 256)
     clip_target: bool = True
     eval_every: int | None = 5000
@@ -60,6 +61,11 @@ class DDPGHERSettings:
     progress: bool = True
     max_minutes: float | None = None
     device: torch.device | str = "cpu"
+    compile: bool = False
+    precision: str = "fp32"
+    collector: str = "auto"
+    resume: bool = False
+    state_every: int | None = None
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,9 @@ class Schedule:
     eval_cycles: int | None
     #: seed of the evaluation episodes (the same at every evaluation)
     eval_seed: int
+    #: save the resumable training state every this many cycles; ``None``: only at the end
+    #: (when ``state_every`` is set), or never
+    state_cycles: int | None = None
 
 
 def make_schedule(task: GoalTask, settings: DDPGHERSettings) -> Schedule:
@@ -84,6 +93,16 @@ def make_schedule(task: GoalTask, settings: DDPGHERSettings) -> Schedule:
         raise ValueError("give total_steps, epochs or max_minutes.")
     if s.num_envs < 1 or s.updates_per_cycle < 0 or s.batch_size < 1:
         raise ValueError("num_envs and batch_size must be positive, updates_per_cycle >= 0.")
+    if s.target_update_every is not None and s.target_update_every < 1:
+        raise ValueError(f"target_update_every must be >= 1, got {s.target_update_every}.")
+    if (s.resume or s.state_every) and s.checkpoint_path is None:
+        raise ValueError(
+            "resume and state_every need a checkpoint_path (the state lives beside it)."
+        )
+    if s.state_every is not None and s.state_every < 1:
+        raise ValueError(
+            f"state_every must be a positive number of env steps, got {s.state_every}."
+        )
     steps_per_cycle = s.num_envs * task.max_steps
     if s.total_steps is not None:
         num_cycles = max(1, math.ceil(s.total_steps / steps_per_cycle))
@@ -93,4 +112,5 @@ def make_schedule(task: GoalTask, settings: DDPGHERSettings) -> Schedule:
         num_cycles = None
     eval_cycles = max(1, round(s.eval_every / steps_per_cycle)) if s.eval_every else None
     eval_seed = s.seed + 1_000_003 if s.eval_seed is None else s.eval_seed
-    return Schedule(steps_per_cycle, num_cycles, eval_cycles, eval_seed)
+    state_cycles = max(1, round(s.state_every / steps_per_cycle)) if s.state_every else None
+    return Schedule(steps_per_cycle, num_cycles, eval_cycles, eval_seed, state_cycles)

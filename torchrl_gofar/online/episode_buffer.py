@@ -24,6 +24,10 @@ _FLOAT_KEYS = ("observation", "achieved_goal", "desired_goal")
 _FLAG_KEYS = ("done", "terminated", "truncated", "is_success")
 
 
+def _flat(key: str | tuple[str, ...]) -> str:
+    return key if isinstance(key, str) else "/".join(key)
+
+
 class EpisodeReplayBuffer:
     """A growing ring of whole episodes with hindsight relabeling at sample time.
 
@@ -72,13 +76,15 @@ class EpisodeReplayBuffer:
                 f"capacity {capacity} is smaller than one episode ({self.episode_length} steps)."
             )
         self.capacity = self.max_episodes * self.episode_length
+        self.batch_size = int(batch_size)
         self.device = torch.device(device)
         self.data = self._allocate()
+        #: the layout's columns (the replay buffer adds an ``index`` column of its own)
+        self.keys = list(self.data.keys(True, True))
         kwargs = {} if generator is None else {"generator": generator}
-        self.rb = TensorDictReplayBuffer(
+        self.rb = TensorDictReplayBuffer(  # the batch size is passed to every sample()
             storage=TensorStorage(self.data, device=self.device),
             sampler=RandomSampler(),
-            batch_size=batch_size,
             **kwargs,
         )
         self.rb.empty()  # the preallocated rows hold no transitions yet
@@ -179,7 +185,40 @@ class EpisodeReplayBuffer:
         """A relabeled batch of transitions drawn uniformly from the filled rows."""
         if self.episodes_added == 0:
             raise RuntimeError("the buffer is empty: extend it with episodes first.")
-        return self.rb.sample(batch_size)
+        return self.rb.sample(batch_size or self.batch_size)
+
+    def state_dict(self) -> dict:
+        """The filled rows (flat ``"next/reward"``-style keys) and the episode count.
+
+        Plain tensors and ints only; :meth:`load_state_dict` restores a buffer
+        of the same layout to the same rows, writer position and index.
+        """
+        held = self.data[: len(self)]
+        rows = {_flat(k): held.get(k).clone() for k in self.keys}
+        return {"episodes_added": self.episodes_added, "rows": rows}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` into this (empty or not) buffer of the same layout."""
+        added = int(state["episodes_added"])
+        rows = TensorDict(dict(state["rows"]), batch_size=[]).unflatten_keys("/")
+        num = min(added, self.max_episodes) * self.episode_length
+        expected = set(self.keys)
+        if set(rows.keys(True, True)) != expected or any(
+            rows.get(k).shape[0] != num for k in expected
+        ):
+            raise ValueError(
+                f"buffer state of another layout or size (need {num} rows of keys "
+                f"{sorted(map(str, expected))})."
+            )
+        rows.batch_size = [num]
+        self.rb.empty()
+        if num:
+            self.rb.extend(rows.to(self.device))  # rows 0..num-1; the writer is at num % capacity
+            cursor = (added % self.max_episodes) * self.episode_length
+            if added > self.max_episodes and cursor:  # wrapped: put the writer at the oldest slot
+                self.rb.extend(rows[:cursor].to(self.device))  # same rows again, same content
+        self.episodes_added = added
+        self._refresh_index()
 
     def __repr__(self) -> str:
         return (

@@ -5,7 +5,10 @@ the actor and critic, TorchRL's :class:`~torchrl.objectives.DDPGLoss` with
 HER's target clamp and action penalty (:class:`HERDDPGLoss`, which lives in
 :mod:`torchrl_gofar.objectives.ddpg_her`), the
 :class:`~torchrl.objectives.SoftUpdate` of its target networks and the Adam
-optimiser; :meth:`HERLearner.update` makes the gradient steps of one cycle.
+optimiser; :meth:`HERLearner.update` makes the gradient steps of one cycle
+through the library's training step, :class:`~torchrl_gofar.training.UpdateStep`
+(``compile=True`` compiles each update whole: losses, gradients, Adam, target
+lerp; ``precision="bf16"`` runs the losses under autocast).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import SoftUpdate
 
@@ -22,6 +25,7 @@ from torchrl_gofar.envs.registry import GoalTask, get_task
 from torchrl_gofar.networks import GoalNormalizer, make_goal_actor_critic
 from torchrl_gofar.objectives.ddpg_her import HERDDPGLoss
 from torchrl_gofar.online.episode_buffer import EpisodeReplayBuffer
+from torchrl_gofar.training.update_step import UpdateStep
 
 __all__ = ["HERLearner", "make_learner", "return_bounds"]
 
@@ -36,9 +40,22 @@ def return_bounds(task: str | GoalTask, gamma: float) -> tuple[float, float]:
     return (-horizon, 0.0) if get_task(task).return_offset == 1.0 else (0.0, horizon)
 
 
+class _HERLoss(HERDDPGLoss):
+    """:class:`HERDDPGLoss` that also reports ``q_mean``, the batch mean of ``Q(s, a, g)``.
+
+    :class:`~torchrl_gofar.training.UpdateStep` hands back only the scalar
+    outputs; the loop logs the critic's mean value, so the loss reduces it.
+    """
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        out = super().forward(tensordict)
+        out.set("q_mean", out.get("pred_value").detach().mean())
+        return out
+
+
 @dataclass
 class HERLearner:
-    """Normaliser, networks, loss, target updater and optimiser of one DDPG+HER run."""
+    """Normaliser, networks, loss, target updater, optimiser and training step of one run."""
 
     normalizer: GoalNormalizer
     actor: TensorDictModule
@@ -48,29 +65,35 @@ class HERLearner:
     optimizer: torch.optim.Optimizer
     #: the target clamp (``None``: unclamped)
     bounds: tuple[float, float] | None
+    #: the update (loss, Adam, target lerp every ``updates_per_cycle`` updates)
+    step: UpdateStep
 
-    def update(self, buffer: EpisodeReplayBuffer, steps: int) -> TensorDictBase | None:
-        """``steps`` gradient steps on relabeled batches, then one soft target update.
+    def update(
+        self, buffer: EpisodeReplayBuffer, steps: int, first: int = 0
+    ) -> dict[str, torch.Tensor] | None:
+        """``steps`` gradient steps on relabeled batches, with the soft target update
+        after every ``target_update_every``-th (HER's: once per cycle, after the last).
 
-        Each batch and its ``"next"`` are normalised before the loss; the
-        total loss is actor + value (+ action penalty). Returns the loss
-        output of the last step, or ``None`` (and no target update) if
+        The ``steps`` batches are drawn from the buffer in one call (it does not
+        change during the updates, so this is ``steps`` independent uniform
+        batches, relabeled, as drawn one by one) and normalised (the batch and
+        its ``"next"``) in one pass; each update is then one
+        :meth:`UpdateStep.update <torchrl_gofar.training.UpdateStep.update>`
+        numbered ``first + i`` (the target lerp follows update ``k`` when
+        ``k + 1`` is a multiple of ``target_update_every``). Returns the last
+        update's detached scalars (``loss_actor``, ``loss_value``,
+        ``loss_action_l2``, ``q_mean``) without reading them, or ``None`` if
         ``steps == 0``.
         """
+        if steps == 0:
+            return None
+        size = buffer.batch_size
+        batches = buffer.sample(steps * size)
+        self.normalizer(batches)
+        self.normalizer(batches.get("next"))
         out = None
-        for _ in range(steps):
-            batch = buffer.sample()
-            self.normalizer(batch)
-            self.normalizer(batch.get("next"))
-            out = self.loss(batch)
-            total = out["loss_actor"] + out["loss_value"]
-            if "loss_action_l2" in out.keys():
-                total = total + out["loss_action_l2"]
-            self.optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            self.optimizer.step()
-        if steps:
-            self.target_updater.step()
+        for i in range(steps):
+            out = self.step.update(batches[i * size : (i + 1) * size], first + i)
         return out
 
 
@@ -86,8 +109,16 @@ def make_learner(
     actor_lr: float | None,
     max_action: float,
     device: torch.device,
+    target_update_every: int = 40,
+    compile: bool = False,
+    precision: str = "fp32",
 ) -> HERLearner:
-    """Build a fresh :class:`HERLearner` (initialised from torch's global RNG) on ``device``."""
+    """Build a fresh :class:`HERLearner` (initialised from torch's global RNG) on ``device``.
+
+    Its :class:`~torchrl_gofar.training.UpdateStep` lerps the targets once every
+    ``target_update_every`` updates (the loop passes ``updates_per_cycle``: after
+    each cycle's last update, HER's cadence).
+    """
     normalizer = GoalNormalizer(task.obs_dim, task.goal_dim).to(device)
     actor, critic = make_goal_actor_critic(
         task.obs_dim,
@@ -98,7 +129,7 @@ def make_learner(
     )
     actor, critic = actor.to(device), critic.to(device)
     bounds = return_bounds(task, gamma) if clip_target else None
-    loss = HERDDPGLoss(
+    loss = _HERLoss(
         actor,
         critic,
         gamma=gamma,
@@ -113,4 +144,13 @@ def make_learner(
             {"params": list(loss.value_network_params.values(True, True)), "lr": lr},
         ]
     )
-    return HERLearner(normalizer, actor, critic, loss, target_updater, optimizer, bounds)
+    step = UpdateStep(
+        loss,
+        optimizer,
+        None,
+        target_updater=target_updater,
+        target_update_every=max(1, int(target_update_every)),
+        precision=precision,
+        compile=compile,
+    )
+    return HERLearner(normalizer, actor, critic, loss, target_updater, optimizer, bounds, step)

@@ -6,18 +6,24 @@ soft target update per cycle, periodic deterministic evaluation with
 :func:`~torchrl_gofar.evaluation.evaluate`, checkpoints). Its stages are:
 
 * :func:`_setup`: seeds, networks and loss (:func:`make_learner`), exploration,
-  :class:`EpisodeReplayBuffer`, config and history, envs, progress bar;
+  :class:`EpisodeReplayBuffer`, config and history, the collector
+  (:func:`~torchrl_gofar.online.collector.make_collector`), progress bar, and
+  with ``resume=True`` the saved training state (:func:`_restore`);
 * :func:`_collect_round`: one exploration episode per env, stored, and the
   normaliser updated with the relabeled new transitions;
 * :func:`_update_phase`: ``updates_per_cycle`` gradient steps and one soft
   target update (:meth:`HERLearner.update`);
 * :func:`_end_of_cycle`: the time budget, :func:`_evaluate` when due (which
   records the history and calls :func:`_save_checkpoints`), the progress bar;
+* :func:`_save_state`: the resumable training state, every ``state_every``
+  env steps and at the end;
 * :func:`_close`: the progress bar and envs, whatever happened.
 
 The order of these steps is the order of the random draws (global RNG for the
 network init, then the envs', the exploration's and the buffer's generators),
-so a seed gives the same run.
+so a seed gives the same run, and a run resumed from its saved state continues
+with the draws it would have made (with the gymnasium collector; the TorchRL
+one reseeds its envs).
 """
 
 from __future__ import annotations
@@ -32,16 +38,20 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torch import Tensor
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
 from torchrl_gofar.evaluation import evaluate
 from torchrl_gofar.online.checkpoint import (
     best_checkpoint_path,
+    load_her_state,
     save_her_checkpoint,
+    save_her_state,
+    state_checkpoint_path,
     training_config,
 )
+from torchrl_gofar.online.collector import GymGoalCollector, TorchRLCollector, make_collector
 from torchrl_gofar.online.config import DDPGHERSettings, Schedule, make_schedule
 from torchrl_gofar.online.episode_buffer import EpisodeReplayBuffer
 from torchrl_gofar.online.learner import HERLearner, make_learner
@@ -87,6 +97,7 @@ def train_ddpg_her(
     random_eps: float = 0.3,
     action_l2: float = 1.0,
     updates_per_cycle: int = 40,
+    target_update_every: int | None = None,
     hidden: Sequence[int] = (256, 256, 256),
     clip_target: bool = True,
     eval_every: int | None = 5000,
@@ -97,6 +108,11 @@ def train_ddpg_her(
     progress: bool = True,
     max_minutes: float | None = None,
     device: torch.device | str = "cpu",
+    compile: bool = False,
+    precision: str = "fp32",
+    collector: str = "auto",
+    resume: bool = False,
+    state_every: int | None = None,
 ) -> tuple[TensorDictSequential, dict[str, list]]:
     """Train a goal-conditioned DDPG + HER expert online.
 
@@ -131,6 +147,26 @@ def train_ddpg_her(
         seed: seeds torch's global RNG (network init), the envs, exploration,
             sampling and relabeling.
         clip_target: clamp DDPG's target to :func:`return_bounds`.
+        target_update_every: one soft target update every this many updates;
+            ``None`` (HER's): once per cycle, after its last update. To keep
+            HER's cadence with more envs, scale ``updates_per_cycle`` with
+            ``num_envs`` (``20 * num_envs``) and set this to 40.
+        compile: compile each update whole (losses, gradients, Adam, target
+            lerp) through :class:`~torchrl_gofar.training.UpdateStep`
+            (``fullgraph=True``; the first updates take a minute to compile).
+        precision: ``"fp32"`` or ``"bf16"`` (the losses under autocast;
+            weights and Adam stay float32).
+        collector: ``"gym"`` steps the gymnasium envs directly, one batched
+            policy call per step (:class:`~torchrl_gofar.online.collector.GymGoalCollector`);
+            ``"torchrl"`` uses ``env.rollout``; ``"auto"``: ``"gym"`` where
+            the task's env allows it.
+        resume: continue from the training state beside ``checkpoint_path``
+            (:func:`~torchrl_gofar.online.checkpoint.state_checkpoint_path`)
+            if it exists; ``total_steps`` / ``epochs`` count the whole run,
+            ``max_minutes`` this call.
+        state_every: write that training state every this many env steps
+            (rounded to cycles) and at the end; ``None``: never. It holds the
+            replay buffer (about 290 bytes per FetchPush transition).
 
     Returns:
         ``(policy, history)``: the final deterministic policy
@@ -160,6 +196,7 @@ def train_ddpg_her(
         random_eps=random_eps,
         action_l2=action_l2,
         updates_per_cycle=updates_per_cycle,
+        target_update_every=target_update_every,
         hidden=hidden,
         clip_target=clip_target,
         eval_every=eval_every,
@@ -170,6 +207,11 @@ def train_ddpg_her(
         progress=progress,
         max_minutes=max_minutes,
         device=device,
+        compile=compile,
+        precision=precision,
+        collector=collector,
+        resume=resume,
+        state_every=state_every,
     )
     return train_from_settings(task, settings)
 
@@ -185,7 +227,9 @@ def train_from_settings(
         while schedule.num_cycles is None or run.cycle < schedule.num_cycles:
             _collect_round(run)
             _update_phase(run)
-            if _end_of_cycle(run):
+            out_of_time = _end_of_cycle(run)
+            _save_state(run, final=out_of_time or run.cycle == schedule.num_cycles)
+            if out_of_time:
                 break
     finally:
         _close(run)
@@ -206,16 +250,26 @@ class _Run:
     buffer: EpisodeReplayBuffer
     config: dict[str, Any]
     history: dict[str, list]
-    env: EnvBase
+    collector: GymGoalCollector | TorchRLCollector
     eval_env: EnvBase | None
     bar: Any
+    #: when this call started (``max_minutes`` counts from here)
     start: float
+    #: generators of the buffer (sampling, relabeling) and of the exploration
+    generators: dict[str, torch.Generator]
+    #: wall-clock seconds of the earlier calls of a resumed run
+    wall_offset: float = 0.0
     best: float = -1.0
     env_steps: int = 0
     updates: int = 0
     cycle: int = 0
     last_success: float = math.nan
-    window: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in _WINDOW_KEYS})
+    #: per cycle since the last evaluation (device tensors, read at the evaluation)
+    window: dict[str, list[Tensor]] = field(default_factory=lambda: {k: [] for k in _WINDOW_KEYS})
+
+    def wall_s(self) -> float:
+        """Seconds of training so far, over every call of a resumed run."""
+        return self.wall_offset + time.perf_counter() - self.start
 
 
 # --------------------------------------------------------------------------- setup
@@ -239,6 +293,9 @@ def _setup(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> _Ru
         actor_lr=s.actor_lr,
         max_action=MAX_ACTION,
         device=device,
+        target_update_every=s.target_update_every or s.updates_per_cycle,
+        compile=s.compile,
+        precision=s.precision,
     )
     exploration = HERExploration(
         s.noise, s.random_eps, max_action=MAX_ACTION, generator=explore_gen
@@ -263,9 +320,10 @@ def _setup(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> _Ru
         eval_seed=schedule.eval_seed,
     )
     history = _new_history(config)
-    env, eval_env = _open_envs(task, s, device)
-    bar = _progress_bar(task, s, schedule)
-    return _Run(
+
+    collector = _open_collector(task, s, learner, exploration, explore_policy, device)
+    eval_env = _open_eval_env(task, s, device)
+    run = _Run(
         task=task,
         settings=s,
         schedule=schedule,
@@ -275,11 +333,16 @@ def _setup(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> _Ru
         buffer=buffer,
         config=config,
         history=history,
-        env=env,
+        collector=collector,
         eval_env=eval_env,
-        bar=bar,
+        bar=None,
         start=time.perf_counter(),
+        generators={"buffer": gen, "explore": explore_gen},
     )
+    if s.resume and state_checkpoint_path(s.checkpoint_path).exists():
+        _restore(run, load_her_state(state_checkpoint_path(s.checkpoint_path), config))
+    run.bar = _progress_bar(task, s, schedule, initial=run.env_steps)
+    return run
 
 
 def _new_history(config: dict[str, Any]) -> dict[str, list]:
@@ -288,20 +351,47 @@ def _new_history(config: dict[str, Any]) -> dict[str, list]:
     return history
 
 
-def _open_envs(
-    task: GoalTask, settings: DDPGHERSettings, device: torch.device
-) -> tuple[EnvBase, EnvBase | None]:
-    """The seeded training env (``num_envs`` in parallel) and the evaluation env (if any)."""
-    env = make_env(task, num_envs=settings.num_envs, seed=settings.seed, device=device)
-    eval_env = (
-        make_env(task, num_envs=min(settings.num_envs, settings.eval_episodes), device=device)
-        if settings.eval_episodes > 0
-        else None
+def _open_collector(
+    task: GoalTask,
+    settings: DDPGHERSettings,
+    learner: HERLearner,
+    exploration: HERExploration,
+    explore_policy: TensorDictSequential,
+    device: torch.device,
+) -> GymGoalCollector | TorchRLCollector:
+    """The seeded collector of the exploration episodes (``num_envs`` envs)."""
+
+    def act(observation: Tensor, goal: Tensor) -> Tensor:
+        """The exploration policy on tensors (``explore_policy`` without the TensorDicts)."""
+        norm = learner.normalizer
+        with torch.no_grad():
+            obs = norm.normalize(observation.to(device), "obs")
+            action = learner.actor.module(obs, norm.normalize(goal.to(device), "goal"))
+            return exploration.perturb(action)
+
+    return make_collector(
+        task,
+        settings.collector,
+        num_envs=settings.num_envs,
+        seed=settings.seed,
+        act=act,
+        policy=explore_policy,
+        device=device,
     )
-    return env, eval_env
 
 
-def _progress_bar(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> Any:
+def _open_eval_env(
+    task: GoalTask, settings: DDPGHERSettings, device: torch.device
+) -> EnvBase | None:
+    """The evaluation env (``min(num_envs, eval_episodes)`` copies), if there are evaluations."""
+    if settings.eval_episodes <= 0:
+        return None
+    return make_env(task, num_envs=min(settings.num_envs, settings.eval_episodes), device=device)
+
+
+def _progress_bar(
+    task: GoalTask, settings: DDPGHERSettings, schedule: Schedule, initial: int = 0
+) -> Any:
     if not settings.progress:
         return None
     from tqdm import tqdm
@@ -309,6 +399,7 @@ def _progress_bar(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule)
     cycles = schedule.num_cycles
     return tqdm(
         total=cycles * schedule.steps_per_cycle if cycles is not None else None,
+        initial=initial,
         unit="step",
         desc=f"DDPG+HER {task.name}",
     )
@@ -317,14 +408,13 @@ def _progress_bar(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule)
 # --------------------------------------------------------------------------- one cycle
 
 
-def _episodes_success(rollout: TensorDictBase) -> float:
-    return float(rollout.get(("next", "is_success"))[:, -1].float().mean())
+def _episodes_success(rollout: TensorDictBase) -> Tensor:
+    return rollout.get(("next", "is_success"))[:, -1].float().mean()
 
 
 def _collect_round(run: _Run) -> None:
     """One exploration episode per env, stored; the normaliser sees the relabeled new rows."""
-    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        rollout = run.env.rollout(run.task.max_steps, run.explore_policy, break_when_any_done=False)
+    rollout = run.collector.rollout()
     rows = run.buffer.extend(rollout)
     new = run.buffer.relabeled(rows)
     run.learner.normalizer.update(new.get("observation"), new.get("desired_goal"))
@@ -336,18 +426,17 @@ def _collect_round(run: _Run) -> None:
 def _update_phase(run: _Run) -> None:
     """``updates_per_cycle`` gradient steps and one soft target update; the last losses noted."""
     steps = run.settings.updates_per_cycle
-    out = run.learner.update(run.buffer, steps)
+    out = run.learner.update(run.buffer, steps, first=run.updates)
     run.updates += steps
-    if steps:
-        run.window["loss_actor"].append(float(out["loss_actor"].detach()))
-        run.window["loss_value"].append(float(out["loss_value"].detach()))
-        run.window["q_mean"].append(float(out["pred_value"].detach().mean()))
+    if steps:  # device tensors: read once per evaluation, not per cycle
+        for key in ("loss_actor", "loss_value", "q_mean"):
+            run.window[key].append(out[key])
 
 
 def _end_of_cycle(run: _Run) -> bool:
     """Evaluate if due (or if the run ends here), advance the bar; ``True``: out of time."""
     s, schedule = run.settings, run.schedule
-    elapsed = time.perf_counter() - run.start
+    elapsed = time.perf_counter() - run.start  # this call's
     out_of_time = s.max_minutes is not None and elapsed >= 60 * s.max_minutes
     finished = out_of_time or (schedule.num_cycles is not None and run.cycle >= schedule.num_cycles)
     if (schedule.eval_cycles and run.cycle % schedule.eval_cycles == 0) or finished:
@@ -355,8 +444,8 @@ def _end_of_cycle(run: _Run) -> bool:
     if run.bar is not None:
         run.bar.update(schedule.steps_per_cycle)
         run.bar.set_postfix(
-            steps_s=f"{run.env_steps / elapsed:.0f}",
-            upd_s=f"{run.updates / elapsed:.0f}",
+            steps_s=f"{run.env_steps / run.wall_s():.0f}",
+            upd_s=f"{run.updates / run.wall_s():.0f}",
             success=f"{run.last_success:.2f}",
         )
     return out_of_time
@@ -390,11 +479,11 @@ def _record_evaluation(run: _Run, summary: dict[str, float]) -> None:
     history = run.history
     history["env_steps"].append(run.env_steps)
     history["updates"].append(run.updates)
-    history["wall_s"].append(round(time.perf_counter() - run.start, 2))
+    history["wall_s"].append(round(run.wall_s(), 2))
     for k in ("success_rate", "discounted_return", "final_distance"):
         history[k].append(summary.get(k, math.nan))
     for k, vals in run.window.items():
-        history[k].append(sum(vals) / len(vals) if vals else math.nan)
+        history[k].append(float(torch.stack(vals).float().mean()) if vals else math.nan)
         vals.clear()
 
 
@@ -418,9 +507,61 @@ def _save_checkpoints(run: _Run, summary: dict[str, float]) -> None:
         save_her_checkpoint(best_checkpoint_path(path), extra=extra, **save)
 
 
+# --------------------------------------------------------------------------- resume
+
+
+def _save_state(run: _Run, final: bool) -> None:
+    """The resumable training state, every ``state_every`` env steps and at the end."""
+    every = run.schedule.state_cycles
+    if every is None or not (final or run.cycle % every == 0):
+        return
+    learner = run.learner
+    state = {
+        "config": run.config,
+        "loss": learner.loss.state_dict(),
+        "optimizer": learner.optimizer.state_dict(),
+        "normalizer": learner.normalizer.state_dict(),
+        "buffer": run.buffer.state_dict(),
+        "collector": run.collector.state_dict(),
+        "rng": {
+            "torch": torch.get_rng_state(),
+            **{k: g.get_state() for k, g in run.generators.items()},
+        },
+        "counters": {
+            "env_steps": run.env_steps,
+            "updates": run.updates,
+            "cycle": run.cycle,
+            "best": run.best,
+            "last_success": run.last_success,
+            "wall_s": run.wall_s(),
+        },
+        "window": {k: [float(v) for v in vals] for k, vals in run.window.items()},
+        "history": {k: v for k, v in run.history.items() if k != "config"},
+    }
+    save_her_state(state_checkpoint_path(run.settings.checkpoint_path), state)
+
+
+def _restore(run: _Run, state: dict[str, Any]) -> None:
+    """Load a saved training state into a freshly set-up run (same settings)."""
+    learner = run.learner
+    learner.loss.load_state_dict(state["loss"])
+    learner.optimizer.load_state_dict(state["optimizer"])
+    learner.normalizer.load_state_dict(state["normalizer"])
+    run.buffer.load_state_dict(state["buffer"])
+    run.collector.load_state_dict(state["collector"])
+    torch.set_rng_state(state["rng"]["torch"])
+    for k, g in run.generators.items():
+        g.set_state(state["rng"][k])
+    c = state["counters"]
+    run.env_steps, run.updates, run.cycle = c["env_steps"], c["updates"], c["cycle"]
+    run.best, run.last_success, run.wall_offset = c["best"], c["last_success"], c["wall_s"]
+    run.window = {k: [torch.tensor(v) for v in vals] for k, vals in state["window"].items()}
+    run.history.update({k: list(v) for k, v in state["history"].items()})
+
+
 def _close(run: _Run) -> None:
     if run.bar is not None:
         run.bar.close()
-    run.env.close()
+    run.collector.close()
     if run.eval_env is not None:
         run.eval_env.close()

@@ -71,11 +71,15 @@ class HERExploration(TensorDictModuleBase):
             ExplorationType.MEAN,
         )
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if not self.active() or (self.noise == 0 and self.random_eps == 0):
-            return tensordict
-        key = self.in_keys[0]
-        action = tensordict.get(key)
+    def perturb(self, action: torch.Tensor) -> torch.Tensor:
+        """The exploration applied to a ``[..., action_dim]`` tensor (whatever the exploration type).
+
+        Draws, in this order: the Gaussian noise, the uniform actions, the
+        per-env coin; :meth:`forward` and the online trainer's collector both
+        call it, so they draw the same numbers from :attr:`generator`.
+        """
+        if self.noise == 0 and self.random_eps == 0:
+            return action
         gen, m = self.generator, self.max_action
         noisy = action + self.noise * m * torch.randn(
             action.shape, generator=gen, dtype=action.dtype, device=action.device
@@ -88,7 +92,13 @@ class HERExploration(TensorDictModuleBase):
         pick = (
             torch.rand(action.shape[:-1], generator=gen, device=action.device) < self.random_eps
         ).unsqueeze(-1)
-        tensordict.set(key, torch.where(pick, uniform, noisy))
+        return torch.where(pick, uniform, noisy)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not self.active() or (self.noise == 0 and self.random_eps == 0):
+            return tensordict
+        key = self.in_keys[0]
+        tensordict.set(key, self.perturb(tensordict.get(key)))
         return tensordict
 
     def __repr__(self) -> str:
