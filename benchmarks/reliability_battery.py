@@ -1681,23 +1681,17 @@ def collect_cases(fx: Fixtures) -> list[Case]:
         )
     )
 
+    def one_episode(out: Path) -> list[str]:
+        return collect_cmd(
+            "--task", "FetchReach", "--episodes", "1", "--workers", "0", "--out", str(out)
+        )
+
     def out_problem(kind: str):
         def run(work: Path):
             if kind == "under a file":
                 (work / "afile").write_text("x")
                 out = work / "afile" / "ds"
-                r = sh(
-                    collect_cmd(
-                        "--task",
-                        "FetchReach",
-                        "--episodes",
-                        "1",
-                        "--workers",
-                        "0",
-                        "--out",
-                        str(out),
-                    )
-                )
+                r = sh(one_episode(out))
             else:
                 ro = work / "ro"
                 ro.mkdir()
@@ -1705,18 +1699,7 @@ def collect_cases(fx: Fixtures) -> list[Case]:
                 with read_only(ro) as ok:
                     if not ok:
                         return SKIPPED, "cannot make a read-only mount here"
-                    r = sh(
-                        collect_cmd(
-                            "--task",
-                            "FetchReach",
-                            "--episodes",
-                            "1",
-                            "--workers",
-                            "0",
-                            "--out",
-                            str(out),
-                        )
-                    )
+                    r = sh(one_episode(out))
             category, detail = classify_error(r, re.escape(str(out)))
             if category == ONE_LINE and ".shards" in r.out:
                 return UNCLEAR, "names the internal .shards directory: " + detail

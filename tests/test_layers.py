@@ -29,6 +29,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_gofar"
 #: layer rank of each top-level part of the package (lower: more basic)
 RANKS = {
     "_atomic": 0,
+    "_lazy": 0,  # lazy package attributes (PEP 562) for the __init__ files
     "_machine": 0,  # the CPU and kernel levels, recorded by data and training
     "_plugins": 0,  # import-path plugins (a divergence by package.module:Name)
     "goal_sources": 0,

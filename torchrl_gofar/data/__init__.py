@@ -7,8 +7,9 @@ not import the simulators that collection needs.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from torchrl_gofar._lazy import lazy_exports
 
 _EXPORTS = {
     "collect": "collect",
@@ -79,17 +80,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'torchrl_gofar.data' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"torchrl_gofar.data.{module}"), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs
