@@ -253,3 +253,46 @@ def test_a_config_that_still_sets_fast_path_is_told_it_is_gone():
     )
     assert "fast_path=false is ignored: the plain-tensor fast path is gone" in out.stderr
     assert out.returncode == 1 and "batch_size must be an integer >= 1" in out.stderr
+
+
+def test_the_running_normaliser_holds_the_statistics_of_the_batches_it_was_given(cache, tmp_path):
+    """``algorithm.normalizer=running``: mean / std of exactly the sampled, relabelled
+    batches (brute force over the same batches), in the online and the target networks."""
+    config = _config(cache, tmp_path / "r", algorithm="ddpg")
+    config["algorithm"]["normalizer"] = "running"
+    trainer = Trainer(config, log=lambda *_: None)
+    step = trainer.stepper
+    obs_norm, goal_norm = step.running_normalizers.values()
+    assert float(obs_norm.count) == 0 and torch.equal(obs_norm.mean, torch.zeros(obs_norm.dim))
+    seen_obs, seen_goal = [], []
+    for k in range(4):
+        batch = step.sample()
+        seen_obs.append(batch["observation"].clone())
+        seen_goal.append(batch["desired_goal"].clone())
+        step.update(batch, k)
+    obs = torch.cat(seen_obs).double()
+    goal = torch.cat(seen_goal).double()
+    for norm, x in ((obs_norm, obs), (goal_norm, goal)):
+        torch.testing.assert_close(norm.mean, x.mean(0).float(), rtol=1e-5, atol=1e-6)
+        std = x.std(0, unbiased=False).clamp_min(norm.eps).float()
+        torch.testing.assert_close(norm.std, std, rtol=1e-4, atol=1e-6)
+    buffers = dict(trainer.algorithm.loss.named_buffers())
+    targets = [n for n in buffers if n.startswith("target_") and "normalizer.mean" in n]
+    assert len(targets) == 4  # actor and critic targets, observation and goal each
+    for name in targets:
+        assert torch.equal(buffers[name], buffers[name.removeprefix("target_")])
+    # the evaluated actor reads the same statistics
+    actor_means = [
+        b for n, b in trainer.algorithm.named_buffers() if n.endswith("obs_normalizer.mean")
+    ]
+    assert actor_means and all(torch.equal(m, obs_norm.mean) for m in actor_means)
+
+
+def test_the_dataset_normaliser_does_not_move(cache, tmp_path):
+    trainer = Trainer(_config(cache, tmp_path / "d", algorithm="ddpg"), log=lambda *_: None)
+    assert trainer.stepper.running_normalizers == {}
+    before = {n: b.clone() for n, b in trainer.algorithm.named_buffers() if "normalizer" in n}
+    for k in range(3):
+        trainer.stepper(k)
+    after = dict(trainer.algorithm.named_buffers())
+    assert all(torch.equal(b, after[n]) for n, b in before.items())

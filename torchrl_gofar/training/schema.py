@@ -236,6 +236,8 @@ ALGORITHM_RULES: dict[str, Callable[[Any], str | None]] = {
     "actor_action_reduction": Choice(("sum", "mean")),
     "discriminator_activation": Choice(("relu", "tanh")),
     "goal_statistics": Choice(("all", "desired")),
+    # "running": statistics from every sampled, relabelled batch (the public code's)
+    "normalizer": Choice(("dataset", "running")),
     "discriminator_schedule": Choice(("interleaved", "cycle")),
     "advantage": Choice(("policy", "data")),
     "variant": Choice(GOFAR_VARIANT_NAMES),

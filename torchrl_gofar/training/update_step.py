@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -113,6 +113,13 @@ class UpdateStep:
         compile: compile the whole update (losses, gradients, Adam steps, target lerp)
             into one graph with ``torch.compile(fullgraph=True)``; needs ``torch.optim.Adam``
             optimisers (no weight decay, amsgrad or maximize) and a TorchRL ``SoftUpdate``.
+        running_normalizers: ``{batch key: InputNormalizer}``, e.g. the networks'
+            observation and goal normalisers under ``"observation"`` / ``"desired_goal"``:
+            each update first adds its sampled, relabelled batch's values to their
+            statistics (the public HER / GoFAR code's normaliser, updated from every
+            batch before it is used), and copies the new statistics into the loss's
+            target networks (TorchRL keeps separate target buffers). ``None``
+            (default): the statistics stay as built (e.g. fixed dataset statistics).
         loss_bound: every ``loss*`` statistic of every update is watched on the
             device (no host sync): a non-finite value, or one whose magnitude
             exceeds this bound (``None``: only non-finite ones), is recorded
@@ -152,6 +159,7 @@ class UpdateStep:
         lr_schedule: Callable[[int], None] | None = None,
         precision: str = "fp32",
         compile: bool = False,
+        running_normalizers: Mapping[str, nn.Module] | None = None,
         loss_bound: float | None = None,
     ) -> None:
         if precision not in PRECISIONS:
@@ -180,6 +188,8 @@ class UpdateStep:
         self.precision = precision
         self.compiled = bool(compile)
         self.device = next(iter(loss.parameters())).device
+        self.running_normalizers = dict(running_normalizers or {})
+        self._normalizer_targets = _normalizer_targets(loss, self.running_normalizers.values())
         # TorchRL losses build in_keys lazily; built now, a compiled call's guards see
         # the same object on every call (else the second call recompiles)
         for built in (loss, discriminator_loss):
@@ -223,6 +233,7 @@ class UpdateStep:
         *,
         precision: str = "fp32",
         compile: bool = False,
+        running_normalizers: Mapping[str, nn.Module] | None = None,
         loss_bound: float | None = None,
     ) -> UpdateStep:
         """The step of an :class:`~torchrl_gofar.training.OfflineAlgorithm` (its losses,
@@ -241,6 +252,7 @@ class UpdateStep:
             lr_schedule=algorithm.apply_lr_schedule,
             precision=precision,
             compile=compile,
+            running_normalizers=running_normalizers,
             loss_bound=loss_bound,
         )
 
@@ -336,6 +348,8 @@ class UpdateStep:
         """
         if self.lr_schedule is not None:
             self.lr_schedule(update)
+        if self.running_normalizers:
+            self._update_normalizers(batch)
         lerp = self.target_updater is not None and (update + 1) % self.target_update_every == 0
         interleaved = self.discriminator_loss is not None and self.discriminator_cycle is None
         if self.compiled:
@@ -358,6 +372,14 @@ class UpdateStep:
             stats = {**stats, **{f"discriminator/{k}": v for k, v in disc.items()}}
         self._watch(stats, update)
         return stats
+
+    @torch.no_grad()
+    def _update_normalizers(self, batch: TensorDictBase) -> None:
+        # eager and in place: the compiled graph reads the buffers as inputs, unchanged
+        for key, normalizer in self.running_normalizers.items():
+            normalizer.update(batch.get(key))
+        for target, source in self._normalizer_targets:
+            target.copy_(source)
 
     # ------------------------------------------------------------------ health
     def _watch(self, stats: dict[str, Tensor], update: int) -> None:
@@ -404,6 +426,24 @@ class UpdateStep:
         for _ in range(self.discriminator_due(update)):
             self.discriminator_update(self.sample())
         return self.update(self.sample(), update)
+
+
+def _normalizer_targets(loss: nn.Module, normalizers: Any) -> list[tuple[Tensor, Tensor]]:
+    """``(target buffer, source buffer)`` for every target-network copy of a normaliser's buffers.
+
+    A TorchRL loss's online parameters share the modules' storage, its
+    ``target_*`` ones are copies (``target_<name>`` beside ``<name>``).
+    """
+    owned = {b.data_ptr() for n in normalizers for b in n.buffers()}
+    if not owned:
+        return []
+    buffers = dict(loss.named_buffers())
+    pairs = []
+    for name, target in buffers.items():
+        source = buffers.get(name.removeprefix("target_")) if name.startswith("target_") else None
+        if source is not None and source.data_ptr() in owned:
+            pairs.append((target, source))
+    return pairs
 
 
 def _own_code(method: Callable) -> Callable:

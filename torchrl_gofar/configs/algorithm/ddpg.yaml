@@ -9,3 +9,4 @@ relabel_ratio: null        # null: tables 4-6's best HER rate (0.2 on FetchReach
 action_l2: 1.0             # public HER code's action penalty
 tau: 0.05                  # public code: polyak 0.95 ...
 target_update_every: 20    # ... once per 20 updates
+normalizer: dataset        # dataset: fixed dataset statistics; running: the public code's, from every sampled batch
