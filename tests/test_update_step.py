@@ -115,13 +115,20 @@ def test_bf16_trains_with_float32_weights_and_close_losses(cache, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", ["gofar", "ddpg", "am", "cql"])
+@pytest.mark.parametrize("algorithm", ["gofar", "ddpg", "ddpg:running", "am", "cql"])
 def test_the_compiled_step_equals_the_eager_step(cache, tmp_path, algorithm):
     """The whole update as one graph (``fullgraph=True``: a graph break would raise) computes
     what the eager step computes; the methods with random draws (the penalty's interpolates,
-    AM's and CQL's random actions) included."""
-    eager = Trainer(_config(cache, tmp_path / "a", algorithm), log=lambda *_: None)
-    compiled = Trainer(_config(cache, tmp_path / "b", algorithm, compile=True), log=print)
+    AM's and CQL's random actions) included, and the running normaliser (its statistics
+    move between the compiled calls)."""
+    algorithm, _, normalizer = algorithm.partition(":")
+    configs = [_config(cache, tmp_path / "a", algorithm), _config(cache, tmp_path / "b", algorithm)]
+    configs[1]["compile"] = True
+    for config in configs:
+        if normalizer:
+            config["algorithm"]["normalizer"] = normalizer
+    eager = Trainer(configs[0], log=lambda *_: None)
+    compiled = Trainer(configs[1], log=print)
     assert compiled.stepper.compiled and not eager.stepper.compiled
     torch.manual_seed(3)
     h_eager = [eager.stepper(k) for k in range(6)]

@@ -26,7 +26,7 @@ trainer, a TensorDict module *outside* the networks.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -124,23 +124,26 @@ class InputNormalizer(nn.Module):
         return norm
 
     @torch.no_grad()
-    def update(self, x: Tensor) -> None:
+    def update(self, x: Tensor, buffers: Mapping[str, Tensor] | None = None) -> None:
         """Add samples ``[..., dim]`` to the running statistics and refresh mean / std in place.
 
         In-place, so the copies a TorchRL loss holds (which share the
-        buffers' storage) see the new statistics too.
+        buffers' storage) see the new statistics too. ``buffers``: another copy
+        of this module's buffers to update instead (by name: ``mean``, ``std``,
+        ``count``, ``running_sum``, ``running_sumsq``), e.g. a loss's own.
         """
-        x = x.detach().reshape(-1, x.shape[-1]).to(self.running_sum)
+        b = dict(self.named_buffers(recurse=False)) if buffers is None else buffers
+        x = x.detach().reshape(-1, x.shape[-1]).to(b["running_sum"])
         if x.shape[-1] != self.dim:
             raise ValueError(f"expected {self.dim} features, got {x.shape[-1]}.")
-        self.running_sum.add_(x.sum(0))
-        self.running_sumsq.add_(x.pow(2).sum(0))
-        self.count.add_(x.shape[0])
-        count = self.count.clamp_min(1)
-        mean = self.running_sum / count
-        var = (self.running_sumsq / count - mean.pow(2)).clamp_min(self.eps**2)
-        self.mean.copy_(mean)
-        self.std.copy_(var.sqrt())
+        b["running_sum"].add_(x.sum(0))
+        b["running_sumsq"].add_(x.pow(2).sum(0))
+        b["count"].add_(x.shape[0])
+        count = b["count"].clamp_min(1)
+        mean = b["running_sum"] / count
+        var = (b["running_sumsq"] / count - mean.pow(2)).clamp_min(self.eps**2)
+        b["mean"].copy_(mean)
+        b["std"].copy_(var.sqrt())
 
     def forward(self, x: Tensor) -> Tensor:
         return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)

@@ -189,7 +189,10 @@ class UpdateStep:
         self.compiled = bool(compile)
         self.device = next(iter(loss.parameters())).device
         self.running_normalizers = dict(running_normalizers or {})
-        self._normalizer_targets = _normalizer_targets(loss, self.running_normalizers.values())
+        self._normalizer_copies = {
+            key: _normalizer_copies(loss, normalizer)
+            for key, normalizer in self.running_normalizers.items()
+        }
         # TorchRL losses build in_keys lazily; built now, a compiled call's guards see
         # the same object on every call (else the second call recompiles)
         for built in (loss, discriminator_loss):
@@ -375,11 +378,22 @@ class UpdateStep:
 
     @torch.no_grad()
     def _update_normalizers(self, batch: TensorDictBase) -> None:
-        # eager and in place: the compiled graph reads the buffers as inputs, unchanged
+        # eager and in place, on the loss's own buffers (what the compiled graph reads as
+        # inputs), then copied into the other copies: the target networks' and whatever
+        # the module's attributes hold (a compiled TorchRL loss may leave the module's
+        # buffers pointing at its target copy after a call)
+        buffers = dict(self.loss.named_buffers())
         for key, normalizer in self.running_normalizers.items():
-            normalizer.update(batch.get(key))
-        for target, source in self._normalizer_targets:
-            target.copy_(source)
+            fields = [name for name, _ in normalizer.named_buffers(recurse=False)]
+            prefixes = self._normalizer_copies[key]
+            first = {f: buffers[f"{prefixes[0]}.{f}"] for f in fields}
+            normalizer.update(batch.get(key), buffers=first)
+            copies = [{f: buffers[f"{p}.{f}"] for f in fields} for p in prefixes[1:]]
+            copies.append(dict(normalizer.named_buffers(recurse=False)))
+            for copy in copies:
+                for f in fields:
+                    if copy[f].data_ptr() != first[f].data_ptr():
+                        copy[f].copy_(first[f])
 
     # ------------------------------------------------------------------ health
     def _watch(self, stats: dict[str, Tensor], update: int) -> None:
@@ -428,22 +442,26 @@ class UpdateStep:
         return self.update(self.sample(), update)
 
 
-def _normalizer_targets(loss: nn.Module, normalizers: Any) -> list[tuple[Tensor, Tensor]]:
-    """``(target buffer, source buffer)`` for every target-network copy of a normaliser's buffers.
+def _normalizer_copies(loss: nn.Module, normalizer: nn.Module) -> list[str]:
+    """Where ``loss`` holds ``normalizer``'s buffers: module paths, online copies first.
 
-    A TorchRL loss's online parameters share the modules' storage, its
-    ``target_*`` ones are copies (``target_<name>`` beside ``<name>``).
+    A TorchRL loss's online parameters share the modules' storage (found by
+    storage at construction), its ``target_*`` ones are copies beside them.
     """
-    owned = {b.data_ptr() for n in normalizers for b in n.buffers()}
-    if not owned:
-        return []
+    owned = {b.data_ptr() for b in normalizer.buffers(recurse=False)}
     buffers = dict(loss.named_buffers())
-    pairs = []
-    for name, target in buffers.items():
-        source = buffers.get(name.removeprefix("target_")) if name.startswith("target_") else None
-        if source is not None and source.data_ptr() in owned:
-            pairs.append((target, source))
-    return pairs
+    online: list[str] = []
+    for name, buffer in buffers.items():
+        prefix = name.rpartition(".")[0]
+        if not name.startswith("target_") and buffer.data_ptr() in owned and prefix not in online:
+            online.append(prefix)
+    if not online:
+        raise ValueError(
+            f"running_normalizers: {type(normalizer).__name__} is not among the loss's buffers "
+            "(give the normalisers the loss's networks were built with)."
+        )
+    targets = [f"target_{p}" for p in online if any(n.startswith(f"target_{p}.") for n in buffers)]
+    return online + targets
 
 
 def _own_code(method: Callable) -> Callable:
