@@ -205,28 +205,32 @@ class UpdateStep:
         # next replay overwrites: the statistics are cloned out
         self._clone_stats = bool(compile) and self.device.type == "cuda"
         if compile:
-            self._adam = _TracedAdam(optimizer)
-            self._discriminator_adam = (
-                _TracedAdam(discriminator_optimizer) if discriminator_loss is not None else None
-            )
-            self._target_pairs = _target_pairs(target_updater)
-            # fallback_random: the losses' random draws (the penalty's interpolates, AM's
-            # random actions) come from torch's generator as in eager mode, not from
-            # inductor's own, so a compiled run draws what an eager one draws. On a GPU
-            # the graphs are replayed as CUDA graphs (mode="reduce-overhead"'s option);
-            # NOT yet run on a GPU (docs/performance.md)
-            options = {"fallback_random": True, "triton.cudagraphs": self._clone_stats}
-            kw = {"fullgraph": True, "dynamic": False, "options": options}
-            self._compiled_update = torch.compile(_own_code(self._traced_update), **kw)
-            self._compiled_discriminator = torch.compile(
-                _own_code(self._traced_discriminator), **kw
-            )
+            self._build_compiled()
         self._last_discriminator: dict[str, Tensor] | None = None
         if loss_bound is not None and not loss_bound > 0:
             raise ValueError(f"loss_bound must be positive or None, got {loss_bound}.")
         self.loss_bound = loss_bound
         self._watched: list[str] = []
         self._first_bad: Tensor | None = None  # per watched statistic: first bad update or -1
+
+    def _build_compiled(self) -> None:
+        """The compiled step's pieces: Adam as traced arithmetic, the target pairs, the graphs."""
+        self._adam = _TracedAdam(self.optimizer)
+        self._discriminator_adam = (
+            _TracedAdam(self.discriminator_optimizer)
+            if self.discriminator_loss is not None
+            else None
+        )
+        self._target_pairs = _target_pairs(self.target_updater)
+        # fallback_random: the losses' random draws (the penalty's interpolates, AM's
+        # random actions) come from torch's generator as in eager mode, not from
+        # inductor's own, so a compiled run draws what an eager one draws. On a GPU
+        # the graphs are replayed as CUDA graphs (mode="reduce-overhead"'s option);
+        # NOT yet run on a GPU (docs/performance.md)
+        options = {"fallback_random": True, "triton.cudagraphs": self._clone_stats}
+        kw = {"fullgraph": True, "dynamic": False, "options": options}
+        self._compiled_update = torch.compile(_own_code(self._traced_update), **kw)
+        self._compiled_discriminator = torch.compile(_own_code(self._traced_discriminator), **kw)
 
     @classmethod
     def from_algorithm(
