@@ -150,12 +150,14 @@ class Trainer:
         # GoFAR's public-code profile normalises goals with desired-goal statistics
         goal_stats = cfg["algorithm"].get("goal_statistics", "all")
         norms = normalizers_from_dataset(self.dataset, goals=goal_stats)
-        #: "running": the public HER / GoFAR code's normaliser, statistics from the
-        #: sampled, relabelled batches (from none); "dataset": fixed dataset statistics
-        self.normalizer = cfg["algorithm"].get("normalizer", "dataset")
-        if self.normalizer == "running":
+        # "running": the public HER / GoFAR code's normaliser, statistics from the
+        # sampled, relabelled batches (from none); "dataset": fixed dataset statistics
+        self._running_normalizers = None
+        if cfg["algorithm"].get("normalizer", "dataset") == "running":
             norms = tuple(type(n)(n.dim, clip=n.clip, eps=n.eps) for n in norms)
-        self._norms = norms
+            self._running_normalizers = dict(
+                zip(("observation", "desired_goal"), norms, strict=True)
+            )
         self.algorithm: OfflineAlgorithm = build_algorithm(
             cfg["algorithm"]["name"], self.task, norms, cfg["algorithm"]
         ).to(self.device)
@@ -183,11 +185,7 @@ class Trainer:
             self.replay_buffer,
             precision=cfg["precision"],
             compile=cfg["compile"],
-            running_normalizers=(
-                dict(zip(("observation", "desired_goal"), self._norms, strict=True))
-                if self.normalizer == "running"
-                else None
-            ),
+            running_normalizers=self._running_normalizers,
             loss_bound=cfg["divergence_bound"],
         )
 

@@ -392,12 +392,12 @@ class UpdateStep:
             prefixes = self._normalizer_copies[key]
             first = {f: buffers[f"{prefixes[0]}.{f}"] for f in fields}
             normalizer.update(batch.get(key), buffers=first)
-            copies = [{f: buffers[f"{p}.{f}"] for f in fields} for p in prefixes[1:]]
-            copies.append(dict(normalizer.named_buffers(recurse=False)))
-            for copy in copies:
-                for f in fields:
-                    if copy[f].data_ptr() != first[f].data_ptr():
-                        copy[f].copy_(first[f])
+            current = dict(normalizer.named_buffers(recurse=False))
+            for f in fields:
+                copies = [buffers[f"{p}.{f}"] for p in prefixes[1:]] + [current[f]]
+                for copy in copies:
+                    if copy.data_ptr() != first[f].data_ptr():
+                        copy.copy_(first[f])
 
     # ------------------------------------------------------------------ health
     def _watch(self, stats: dict[str, Tensor], update: int) -> None:
