@@ -6,7 +6,7 @@ The "before" side is the plain-tensor fast path as it was at commit 95e9283
 (``torchrl_gofar/training/fast*.py``, deleted by issue 31), extracted from git
 into a temporary package (``legacy_fast``) and run on today's losses and
 trainer, which it drives through their weights; the "after" side is today's
-``Trainer.stepper`` (``UpdateStep``). Variants alternate for ``--rounds`` rounds of 30
+``Trainer.stepper`` (``UpdateStep``). Variants alternate (odd rounds in reverse order) for ``--rounds`` rounds of 30
 updates after a 25-update warm-up that pays compilation (both compiled graphs: with and
 without the target lerp); the table gives the median
 (member-)updates/s and the range, with the load average seen.
@@ -210,7 +210,8 @@ def main() -> None:
     rates: dict[str, list[float]] = {v.name: [] for v in variants}
     loads = []
     for r in range(args.rounds):
-        for v in variants:
+        # odd rounds in reverse: "before" does not always run first
+        for v in variants if r % 2 == 0 else variants[::-1]:
             loads.append(os.getloadavg()[0])
             start = time.perf_counter()
             made = v.run(30)

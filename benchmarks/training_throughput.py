@@ -19,7 +19,8 @@ recipe builds (``Trainer``, i.e. what ``recipes/train.py`` runs):
 * ``stacked K``: K seeds in one process, in lockstep (member-updates/s).
 
 The variants run in turn for ``--rounds`` rounds of ``--updates`` updates each
-(alternating, so a change in machine load hits all of them), after a warm-up
+(alternating, odd rounds in reverse order, so a change in machine load hits
+all of them and no variant always follows the same one), after a warm-up
 that also pays any compilation. The table gives the median rate, the ratio to
 the reference's median of the same run, the 1-minute load average seen during
 the run, and the fraction of the FLOP bound: the time the update's own
@@ -283,7 +284,8 @@ def main() -> None:
                 rates: dict[str, list[float]] = {v.name: [] for v in variants}
                 loads = []
                 for r in range(args.rounds):
-                    for v in variants:
+                    # odd rounds in reverse: no variant always runs after the same one
+                    for v in variants if r % 2 == 0 else variants[::-1]:
                         loads.append(os.getloadavg()[0])
                         start = time.perf_counter()
                         made = v.run(args.updates)

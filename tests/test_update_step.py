@@ -138,6 +138,34 @@ def test_the_compiled_step_equals_the_eager_step(cache, tmp_path, algorithm):
         for key in a:
             torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-5, msg=key)
     assert _gap(eager.algorithm.state_dict(), compiled.algorithm.state_dict()) < 1e-4
+    # no host read in a compiled update: not in the graph, not in its guards (a 0-dim
+    # float64 buffer under TorchRL's functional parameters made every call guard on its value)
+    with torch.profiler.profile() as prof:
+        compiled.stepper(6)
+    reads = [
+        e.key for e in prof.key_averages() if e.key in ("aten::item", "aten::_local_scalar_dense")
+    ]
+    assert not reads, reads
+
+
+@pytest.mark.slow
+def test_a_scheduled_learning_rate_does_not_recompile_the_compiled_step(cache, tmp_path):
+    """A cosine schedule changes every update's rate: the compiled step reads it as a tensor
+    (a guard on the optimiser's parameter groups recompiled every update until fullgraph's
+    recompile limit raised) and follows the eager step through it."""
+    configs = [
+        _config(cache, tmp_path / name, "gcsl", lr_schedule="cosine", updates=12, compile=flag)
+        for name, flag in (("eager", False), ("compiled", True))
+    ]
+    eager, compiled = (Trainer(c, log=lambda *_: None) for c in configs)
+    rates = []
+    for k in range(12):  # past the compiler's default limit of 8 recompiles
+        for trainer in (eager, compiled):
+            torch.manual_seed(k)
+            trainer.stepper(k)
+        rates.append(compiled.algorithm.optimizer.param_groups[0]["lr"])
+    assert len(set(rates)) == 12
+    assert _gap(eager.algorithm.state_dict(), compiled.algorithm.state_dict()) < 1e-4
 
 
 def test_the_traced_adam_is_torchs_adam():

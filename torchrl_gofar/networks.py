@@ -112,7 +112,9 @@ class InputNormalizer(nn.Module):
             )
         self.register_buffer("mean", mean.clone())
         self.register_buffer("std", std.clamp_min(self.eps).clone())
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        # int64, not float64: a 0-dim float64 buffer read through TorchRL's functional
+        # parameters makes every compiled call guard on its value (a host read per call)
+        self.register_buffer("count", torch.zeros((), dtype=torch.int64))
         self.register_buffer("running_sum", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("running_sumsq", torch.zeros(dim, dtype=torch.float64))
 
@@ -239,7 +241,7 @@ class GoalNormalizer(TensorDictModuleBase):
         for name, dim in (("obs", obs_dim), ("goal", goal_dim)):
             self.register_buffer(f"{name}_sum", torch.zeros(dim, dtype=torch.float64))
             self.register_buffer(f"{name}_sumsq", torch.zeros(dim, dtype=torch.float64))
-            self.register_buffer(f"{name}_count", torch.zeros((), dtype=torch.float64))
+            self.register_buffer(f"{name}_count", torch.zeros((), dtype=torch.int64))  # see above
             self.register_buffer(f"{name}_mean", torch.zeros(dim))
             self.register_buffer(f"{name}_std", torch.ones(dim))
 

@@ -520,14 +520,22 @@ class _TracedAdam:
         self.params = [[p for p in g["params"] if p.requires_grad] for g in optimizer.param_groups]
         device = self.params[0][0].device
         self.lrs = [torch.tensor(float(g["lr"]), device=device) for g in optimizer.param_groups]
+        # the traced step reads these constants, never the parameter groups: the compiler
+        # guards every value of a dict it iterates, so a scheduled lr would recompile per update
+        self.hyper = [_adam_constants(g) for g in optimizer.param_groups]
 
     def state(self) -> list[list[Tensor]]:
         """Per group: the learning rate, then (step, exp_avg, exp_avg_sq) of each parameter
         (created as torch's Adam creates them, on first use)."""
         out = []
-        for lr, group, params in zip(
-            self.lrs, self.optimizer.param_groups, self.params, strict=True
+        for lr, group, params, hyper in zip(
+            self.lrs, self.optimizer.param_groups, self.params, self.hyper, strict=True
         ):
+            if _adam_constants(group) != hyper:
+                raise ValueError(
+                    "compile=True: Adam's betas / eps changed after the step was built "
+                    f"({hyper} -> {_adam_constants(group)}); build a new UpdateStep."
+                )
             lr.fill_(float(group["lr"]))
             tensors = [lr]
             for p in params:
@@ -543,10 +551,9 @@ class _TracedAdam:
     def step(self, total: Tensor, state: list[list[Tensor]]) -> None:
         flat = [p for params in self.params for p in params]
         grads = iter(torch.autograd.grad(total, flat, allow_unused=True))
-        for group, params, tensors in zip(
-            self.optimizer.param_groups, self.params, state, strict=True
+        for (beta1, beta2, eps), params, tensors in zip(
+            self.hyper, self.params, state, strict=True
         ):
-            beta1, beta2 = group["betas"]
             lr = tensors[0]
             with torch.no_grad():
                 for i, p in enumerate(params):
@@ -559,8 +566,13 @@ class _TracedAdam:
                     exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
                     bias1 = 1 - beta1**step
                     bias2 = (1 - beta2**step).sqrt()
-                    denom = (exp_avg_sq.sqrt() / bias2).add_(group["eps"])
+                    denom = (exp_avg_sq.sqrt() / bias2).add_(eps)
                     p.sub_((lr / bias1) * exp_avg / denom)
+
+
+def _adam_constants(group: Mapping[str, Any]) -> tuple[float, float, float]:
+    beta1, beta2 = group["betas"]
+    return float(beta1), float(beta2), float(group["eps"])
 
 
 def _target_pairs(updater: Any) -> list[tuple[Tensor, Tensor, float]]:
