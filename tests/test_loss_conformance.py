@@ -216,10 +216,15 @@ def test_builds_on_the_meta_device_and_materializes(built):
 def _stacked_check(name, loss, batch, randomness="different"):
     from torchrl_gofar.objectives import StackedLoss
 
+    _call(loss, batch)  # an eager call first: the stack must not reuse what it cached
     other = copy.deepcopy(loss)
     torch.manual_seed(99)
     other.reset_parameters_recursive()
     members = [loss, other]
+    for member in members:
+        # TorchRL losses cache detached views of their parameters (DDPG's critic); a deep
+        # copy carries a copy of that cache, which the reset above leaves behind
+        getattr(member, "_erase_cache", lambda: None)()
     stacked = StackedLoss(members, randomness=randomness)
     torch.manual_seed(0)  # with "same", the members draw what a separate call draws
     out = stacked(batch.clone())
@@ -254,9 +259,16 @@ def _stacked_check(name, loss, batch, randomness="different"):
         before = stacked.params.get(targets[0]).clone()
         stacked.soft_update(0.25)
         online = stacked.params.get(targets[0][len("target_") :])
-        torch.testing.assert_close(
-            stacked.params.get(targets[0]).data, (before * 0.75 + online.data * 0.25)
-        )
+        after = stacked.params.get(targets[0])
+        lerped = 0
+        for key, value in online.items(include_nested=True, leaves_only=True):
+            if isinstance(value, torch.nn.Parameter):  # SoftUpdate's lerp
+                expected = before.get(key) * 0.75 + value.data * 0.25
+                lerped += 1
+            else:  # buffers (normaliser statistics) stay, as SoftUpdate leaves them
+                expected = before.get(key)
+            torch.testing.assert_close(after.get(key).data, expected, msg=str(key))
+        assert lerped > 0
 
 
 def test_k_stacked_parameter_sets_equal_separate_losses(built):

@@ -35,6 +35,12 @@ def _functional_names(loss: LossModule) -> list[str]:
     return [n for n, c in loss.named_children() if isinstance(c, TensorDictParams)]
 
 
+def _erase_cache(loss: nn.Module) -> None:
+    erase = getattr(loss, "_erase_cache", None)  # TorchRL's LossModule
+    if erase is not None:
+        erase()
+
+
 def _as_params(data: TensorDictBase, like: TensorDictBase) -> TensorDict:
     """``data`` with the leaves that are trainable in ``like`` as ``nn.Parameter`` s."""
     for key, value in like.items(include_nested=True, leaves_only=True):
@@ -57,7 +63,7 @@ class StackedLoss(nn.Module):
     ``forward`` returns the members' outputs stacked ``[K]`` (TensorDict in,
     TensorDict out). ``params`` holds every member's parameters (optimise
     ``stacked.parameters()``); :meth:`soft_update` is TorchRL's ``SoftUpdate``
-    for all members at once; :meth:`member` gives member ``k`` back as an
+    (parameters lerped, buffers kept) for all members at once; :meth:`member` gives member ``k`` back as an
     ordinary loss.
 
     Raises:
@@ -130,10 +136,14 @@ class StackedLoss(nn.Module):
     def _member_forward(self, params: TensorDictBase, tensordict: TensorDictBase) -> TensorDict:
         loss = self.template
         try:
+            # TorchRL losses cache views of their parameters (e.g. DDPG's detached critic):
+            # a cache from another call would hold another member's (or another vmap's) tensors
+            _erase_cache(loss)
             for n in self.names:  # the loss reads self.<name>; plain TensorDicts work there
                 loss._modules[n] = params.get(n)
             out = loss(tensordict)
         finally:
+            _erase_cache(loss)
             for n in self.names:
                 loss._modules[n] = None
         return out.select(*[k for k in out.keys() if isinstance(out.get(k), torch.Tensor)])
@@ -158,10 +168,15 @@ class StackedLoss(nn.Module):
 
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:
-        """``target <- (1 - tau) target + tau online`` for every member's target sets."""
+        """``target <- (1 - tau) target + tau online`` for every member's target parameters
+        (buffers, e.g. normaliser statistics, are left alone, as TorchRL's ``SoftUpdate`` does)."""
         for name in self.names:
             if name.startswith("target_"):
-                self.params.get(name).lerp_(self.params.get(name[len("target_") :]), tau)
+                online = self.params.get(name[len("target_") :])
+                target = self.params.get(name)
+                for key, value in online.items(include_nested=True, leaves_only=True):
+                    if isinstance(value, nn.Parameter):
+                        target.get(key).lerp_(value, tau)
 
     def member(self, k: int) -> LossModule:
         """Member ``k`` as an ordinary loss (a copy with its parameters)."""
