@@ -135,6 +135,17 @@ class TrainerVariant(Variant):
             self.step += 1
         return n
 
+    def capture(self) -> MatmulRecorder:
+        # a compiled step cannot run under the recorder's dispatch mode (fullgraph=True finds
+        # no frame to compile): its matmuls are recorded from the same step run eagerly,
+        # which calls the same matmuls (shapes, dtypes) on the same losses
+        stepper = self.trainer.stepper
+        compiled, stepper.compiled = stepper.compiled, False
+        try:
+            return super().capture()
+        finally:
+            stepper.compiled = compiled
+
 
 class UserLoopVariant(Variant):
     """A user's loop over the trainer's own pieces, the whole update in one ``torch.compile``."""
