@@ -3,7 +3,7 @@
     python benchmarks/collect_throughput.py --task FetchReach --episodes 200
 
 The raw rate steps the bare simulator with random actions in this process;
-the collection rates include everything `torchrl_gofar.data.collect` does
+the collection rates include everything `torchrl_gofar.data.collection` does
 (TorchRL rollouts, shard files, worker start-up, building the dataset).
 """
 

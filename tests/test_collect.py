@@ -236,7 +236,7 @@ def test_direct_gym_collection_gives_the_torchrl_checksum(tmp_path, monkeypatch)
     import functools
     import importlib
 
-    module = importlib.import_module("torchrl_gofar.data.collect")
+    module = importlib.import_module("torchrl_gofar.data.collection")
     real = module._collect_shard
     kwargs = dict(num_episodes=6, shard_episodes=3, num_workers=0, progress=False)
     direct = collect("FetchReach", "random", path=tmp_path / "direct", **kwargs)

@@ -37,7 +37,7 @@ def test_the_losses_import_neither_simulators_nor_training_loops():
     code = (
         "import sys, torchrl_gofar.objectives\n"
         "bad = [m for m in ('gymnasium', 'gymnasium_robotics', 'dm_control', 'ogbench',\n"
-        "       'torchrl_gofar.envs', 'torchrl_gofar.online', 'torchrl_gofar.data.collect',\n"
+        "       'torchrl_gofar.envs', 'torchrl_gofar.online', 'torchrl_gofar.data.collection',\n"
         "       'torchrl_gofar.evaluation') if m in sys.modules]\n"
         "print(bad)\n"
     )

@@ -260,3 +260,23 @@ def test_long_modules_name_their_one_concept_and_functions_stay_small():
                     too_long.append(f"{rel}:{node.lineno} {node.name}")
     stale = [m for m in LONG_MODULES if not (PACKAGE / m).exists()]
     assert not too_long and not stale, (too_long, stale)
+
+
+def test_no_lazily_exported_name_is_also_a_submodule_name():
+    # importing package.x binds the attribute ``x`` of the package to the submodule, so a
+    # function exported under the same name (``torchrl_gofar.data.collect`` was one) turns
+    # into the module for every later ``from package import x``, depending on import order
+    clashes = []
+    for init in sorted(PACKAGE.rglob("__init__.py")):
+        tree = ast.parse(init.read_text())
+        exported: set[str] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in node.targets
+            ):
+                exported |= {k.value for k in node.value.keys if isinstance(k, ast.Constant)}
+        submodules = {p.stem for p in init.parent.glob("*.py")} | {
+            p.parent.name for p in init.parent.glob("*/__init__.py")
+        }
+        clashes += [f"{init.parent.name}.{name}" for name in sorted(exported & submodules)]
+    assert not clashes, f"exported names that are also submodules: {clashes}"

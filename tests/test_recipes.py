@@ -232,7 +232,7 @@ def test_an_interrupted_mixture_keeps_its_finished_parts(tmp_path, monkeypatch):
     """Killed during the random part: the expert part's shards stay, and are reused."""
     import importlib
 
-    collect_module = importlib.import_module("torchrl_gofar.data.collect")
+    collect_module = importlib.import_module("torchrl_gofar.data.collection")
 
     calls = {"shards": 0}
     real = collect_module._collect_shard

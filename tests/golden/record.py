@@ -68,7 +68,7 @@ def config(cache: Path, run_dir: Path, algorithm: str, **options) -> dict:
 
 def make_cache(root: Path) -> Path:
     """The test suite's dataset (``tests/conftest.py::cache`` calls this), collected into ``root``."""
-    from torchrl_gofar.data.collect import collect
+    from torchrl_gofar.data.collection import collect
 
     collect(
         "FetchReach",

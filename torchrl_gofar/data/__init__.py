@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from torchrl_gofar._lazy import lazy_exports
 
 _EXPORTS = {
-    "collect": "collect",
+    "collect": "collection",
     "make_policy": "shards",
     "FORMAT_VERSION": "dataset",
     "DatasetCorruptedError": "dataset",
@@ -85,7 +85,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)
 
 if TYPE_CHECKING:  # for type checkers and IDEs
     from torchrl_gofar.data._safe_pickle import RestrictedUnpickler
-    from torchrl_gofar.data.collect import collect
+    from torchrl_gofar.data.collection import collect
     from torchrl_gofar.data.dataset import (
         FORMAT_VERSION,
         DatasetCorruptedError,

@@ -1,6 +1,6 @@
 """One collection shard: the policy a spec names, its seeded episodes, the shard file.
 
-:func:`_collect_shard` is the unit of work of :func:`~torchrl_gofar.data.collect.collect`:
+:func:`_collect_shard` is the unit of work of :func:`~torchrl_gofar.data.collection.collect`:
 the local process pool runs it in its workers and the Ray backend
 (:mod:`~torchrl_gofar.data.ray_collect`) in its tasks, so that both give the same
 episodes. Shard ``k`` seeds its environment and its policy with

@@ -451,12 +451,19 @@ class Trainer:
                     for k, v in state.items()
                     if isinstance(v, torch.Tensor) and v.is_floating_point() and v.ndim
                 ]
-        for name, value, limit in named:
+        if not named:
+            return
+        # every check on the device, then one host read (not one device sync per tensor)
+        oks = []
+        for _, value, limit in named:
             value = value.detach()
             ok = torch.isfinite(value).all()
             if limit is not None:
                 ok = ok & (value.abs().max() <= limit)
-            if not bool(ok):
+            oks.append(ok)
+        oks = torch.stack(oks).tolist()
+        for (name, _, limit), ok in zip(named, oks, strict=True):
+            if not ok:
                 what = "not finite" if limit is None else f"not finite or beyond +-{limit:g}"
                 self._diverged(f"{name} is {what}", {})
 

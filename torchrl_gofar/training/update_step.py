@@ -129,7 +129,7 @@ class UpdateStep:
         >>> import torch
         >>> from torchrl_gofar.envs import get_task
         >>> from torchrl_gofar.data import HindsightRelabel
-        >>> from torchrl_gofar.data.collect import collect
+        >>> from torchrl_gofar.data.collection import collect
         >>> from torchrl_gofar.networks import normalizers_from_dataset
         >>> from torchrl_gofar.training import build_algorithm, UpdateStep
         >>> data = collect("PointMass", "random", num_episodes=4, seed=0, progress=False)
