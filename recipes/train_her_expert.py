@@ -11,6 +11,12 @@
     python recipes/train_her_expert.py --task FetchPush --steps 2000000 --minutes 60 \
         --state-every 50000 --resume --out runs/her_experts/FetchPush/expert.pt
 
+    # without the training state (a fresh machine), warm-start from a saved checkpoint:
+    # its networks and normaliser, an empty buffer, fresh Adam, counters from 0
+    python recipes/train_her_expert.py --task FetchPush --steps 2000000 --minutes 60 \
+        --init-from docs/results/her_expert_FetchPush_2026-12-25/expert.pt \
+        --state-every 50000 --resume --out runs/her_experts/FetchPush/expert.pt
+
 The updates are compiled and run in bf16 by default (``--no-compile``,
 ``--precision fp32`` for the eager float32 step); the exploration episodes
 are stepped directly on the gymnasium envs where the task allows it
@@ -99,6 +105,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--resume", action="store_true", help="continue from <stem>.state.pt if it exists"
     )
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="CKPT",
+        help="start from this checkpoint's actor, critic and normaliser (targets copied, "
+        "buffer empty, Adam fresh): e.g. continue a committed expert on a fresh machine",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     task = get_task(args.task)  # clear error listing the tasks
@@ -149,6 +163,7 @@ def main(argv: list[str] | None = None) -> dict:
         collector=args.collector,
         resume=args.resume,
         state_every=args.state_every,
+        init_from=args.init_from,
     )
     train_s = time.perf_counter() - start
     print(

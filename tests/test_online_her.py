@@ -18,6 +18,7 @@ from torchrl_gofar.objectives.ddpg_her import HERDDPGLoss
 from torchrl_gofar.online import (
     EpisodeReplayBuffer,
     HERPolicyFactory,
+    load_her_checkpoint,
     load_her_policy,
     return_bounds,
     save_her_checkpoint,
@@ -498,6 +499,47 @@ def test_resume_continues_the_run_exactly(tmp_path):
     (tmp_path / "c.state.pt").write_bytes(b"not a state")
     with pytest.raises(ValueError, match="not a readable"):
         train_ddpg_her(TASK, checkpoint_path=tmp_path / "c.pt", resume=True, **kw)
+
+
+def test_warm_start_loads_networks_and_normaliser_and_copies_targets(tmp_path):
+    """init_from: the run starts from a checkpoint's actor, critic and normaliser, its
+    targets equal to them (a fresh buffer and Adam), and records where it came from;
+    a checkpoint of other networks is refused, naming the difference."""
+    kw = dict(hidden=(16,), eval_episodes=0, progress=False, seed=3)
+    train_ddpg_her(
+        TASK, total_steps=100, updates_per_cycle=4, checkpoint_path=tmp_path / "a.pt", **kw
+    )
+    src = load_her_checkpoint(tmp_path / "a.pt")
+    # no updates: what the warm-started run saves is what it loaded
+    _, history = train_ddpg_her(
+        TASK,
+        total_steps=50,
+        updates_per_cycle=0,
+        checkpoint_path=tmp_path / "b.pt",
+        state_every=50,
+        init_from=tmp_path / "a.pt",
+        **{**kw, "seed": 9},
+    )
+    assert history["config"]["init_from"] == {
+        "path": str(tmp_path / "a.pt"),
+        "env_steps": 100,
+        "updates": 4,
+    }
+    dst = load_her_checkpoint(tmp_path / "b.pt")
+    for part in ("actor", "critic"):
+        for key, value in src[part].items():
+            assert torch.equal(value, dst[part][key]), (part, key)
+    # the normaliser went on counting the new episodes from the loaded statistics
+    assert dst["normalizer"]["obs_count"] > src["normalizer"]["obs_count"]
+    state = torch.load(tmp_path / "b.state.pt", weights_only=True)
+    loss = state["loss"]
+    targets = [k for k in loss if k.startswith("target_")]
+    assert targets
+    for key in targets:
+        assert torch.equal(loss[key], loss[key.removeprefix("target_")]), key
+    assert state["optimizer"]["state"] == {}  # Adam fresh
+    with pytest.raises(ValueError, match=r"hidden: checkpoint \[16\], run \[8\]"):
+        train_ddpg_her(TASK, total_steps=50, init_from=tmp_path / "a.pt", **{**kw, "hidden": (8,)})
 
 
 @pytest.mark.slow

@@ -66,6 +66,7 @@ class DDPGHERSettings:
     collector: str = "auto"
     resume: bool = False
     state_every: int | None = None
+    init_from: str | os.PathLike | None = None
 
 
 @dataclass(frozen=True)

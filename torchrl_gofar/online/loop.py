@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,6 +46,7 @@ from torchrl_gofar.envs.registry import GoalTask, get_task, make_env
 from torchrl_gofar.evaluation import evaluate
 from torchrl_gofar.online.checkpoint import (
     best_checkpoint_path,
+    load_her_checkpoint,
     load_her_state,
     save_her_checkpoint,
     save_her_state,
@@ -113,6 +115,7 @@ def train_ddpg_her(
     collector: str = "auto",
     resume: bool = False,
     state_every: int | None = None,
+    init_from: str | os.PathLike | None = None,
 ) -> tuple[TensorDictSequential, dict[str, list]]:
     """Train a goal-conditioned DDPG + HER expert online.
 
@@ -167,6 +170,15 @@ def train_ddpg_her(
         state_every: write that training state every this many env steps
             (rounded to cycles) and at the end; ``None``: never. It holds the
             replay buffer (about 290 bytes per FetchPush transition).
+        init_from: start from the actor, critic and normaliser of this
+            checkpoint (:func:`~torchrl_gofar.online.checkpoint.save_her_checkpoint`,
+            e.g. a committed expert) instead of a fresh initialisation: the
+            targets start as copies of the loaded networks, the buffer empty,
+            Adam fresh and the counters at 0 (the run's config records the
+            checkpoint and its env steps). It must be a run of the same task and
+            networks (``hidden``, ``max_action``, normaliser clipping).
+            A run with a saved training state (``resume=True``) continues
+            from that state instead.
 
     Returns:
         ``(policy, history)``: the final deterministic policy
@@ -212,6 +224,7 @@ def train_ddpg_her(
         collector=collector,
         resume=resume,
         state_every=state_every,
+        init_from=init_from,
     )
     return train_from_settings(task, settings)
 
@@ -319,6 +332,7 @@ def _setup(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> _Ru
         buffer_size=buffer.capacity,
         eval_seed=schedule.eval_seed,
     )
+    config["init_from"] = _warm_start(learner, s.init_from, config) if s.init_from else None
     history = _new_history(config)
 
     collector = _open_collector(task, s, learner, exploration, explore_policy, device)
@@ -343,6 +357,54 @@ def _setup(task: GoalTask, settings: DDPGHERSettings, schedule: Schedule) -> _Ru
         _restore(run, load_her_state(state_checkpoint_path(s.checkpoint_path), config))
     run.bar = _progress_bar(task, s, schedule, initial=run.env_steps)
     return run
+
+
+#: config entries a warm start's checkpoint must share with the run (same networks)
+_WARM_START_KEYS = (
+    "task",
+    "obs_dim",
+    "goal_dim",
+    "action_dim",
+    "hidden",
+    "max_action",
+    "clip_range",
+    "clip_obs",
+)
+
+
+def _warm_start(
+    learner: HERLearner, path: str | os.PathLike, config: dict[str, Any]
+) -> dict[str, Any]:
+    """Load a checkpoint's actor, critic and normaliser into a fresh learner.
+
+    The targets become copies of the loaded networks; Adam and the buffer stay
+    fresh. Returns what the run's config records: the checkpoint's path, env
+    steps and updates.
+    """
+    state = load_her_checkpoint(path, map_location=next(learner.actor.parameters()).device)
+    saved = state["config"]
+    diff = [
+        f"{k}: checkpoint {saved.get(k)!r}, run {config[k]!r}"
+        for k in _WARM_START_KEYS
+        if saved.get(k) != config[k]
+    ]
+    if diff:
+        raise ValueError(f"init_from={path} is a checkpoint of other networks ({'; '.join(diff)}).")
+    if state["critic"] is None:
+        raise ValueError(f"init_from={path} holds no critic; a warm start needs both networks.")
+    # in place: the loss's functional parameters are these modules' parameters
+    learner.actor.module.load_state_dict(state["actor"])
+    learner.critic.module.load_state_dict(state["critic"])
+    learner.normalizer.load_state_dict(state["normalizer"])
+    with warnings.catch_warnings():  # SoftUpdate copied the fresh networks at construction
+        warnings.filterwarnings("ignore", "Updated already initialized")
+        learner.target_updater.init_()
+    extra = state["extra"]
+    return {
+        "path": str(path),
+        "env_steps": int(extra.get("env_steps", 0)),
+        "updates": int(extra.get("updates", 0)),
+    }
 
 
 def _new_history(config: dict[str, Any]) -> dict[str, list]:
