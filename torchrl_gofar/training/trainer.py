@@ -454,15 +454,14 @@ class Trainer:
         if not named:
             return
         # every check on the device, then one host read (not one device sync per tensor)
-        oks = []
+        checks = []
         for _, value, limit in named:
             value = value.detach()
             ok = torch.isfinite(value).all()
             if limit is not None:
                 ok = ok & (value.abs().max() <= limit)
-            oks.append(ok)
-        oks = torch.stack(oks).tolist()
-        for (name, _, limit), ok in zip(named, oks, strict=True):
+            checks.append(ok)
+        for (name, _, limit), ok in zip(named, torch.stack(checks).tolist(), strict=True):
             if not ok:
                 what = "not finite" if limit is None else f"not finite or beyond +-{limit:g}"
                 self._diverged(f"{name} is {what}", {})
